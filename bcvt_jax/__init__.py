@@ -1,0 +1,41 @@
+"""bcvt-jax: a differentiable simulator and design optimizer for the Beale CVT."""
+
+import importlib.metadata
+
+import jax
+
+# float64 on purpose: the sprag clutch's smoothed corner and the stiff contact
+# terms span ten orders of magnitude, and finite-difference checks of gradients
+# through the solver need double precision.
+jax.config.update("jax_enable_x64", True)
+
+from ._errors import BcvtError as BcvtError  # noqa: E402
+from ._errors import FitError as FitError  # noqa: E402
+from ._errors import LinkageError as LinkageError  # noqa: E402
+from ._errors import LogFormatError as LogFormatError  # noqa: E402
+from ._errors import ParameterError as ParameterError  # noqa: E402
+from ._errors import SolverError as SolverError  # noqa: E402
+from ._kinematics import Extremes as Extremes  # noqa: E402
+from ._kinematics import FourBar as FourBar  # noqa: E402
+from ._kinematics import coupler_angle as coupler_angle  # noqa: E402
+from ._kinematics import fourbar as fourbar  # noqa: E402
+from ._kinematics import grashof_class as grashof_class  # noqa: E402
+from ._kinematics import joint_positions as joint_positions  # noqa: E402
+from ._kinematics import loop_closure_residual as loop_closure_residual  # noqa: E402
+from ._kinematics import mean_positive_k24 as mean_positive_k24  # noqa: E402
+from ._kinematics import rocker_angle as rocker_angle  # noqa: E402
+from ._kinematics import rocker_extremes as rocker_extremes  # noqa: E402
+from ._kinematics import singular_crank_angles as singular_crank_angles  # noqa: E402
+from ._params import PARAMETER_NAMES as PARAMETER_NAMES  # noqa: E402
+from ._params import Params as Params  # noqa: E402
+from ._params import check_linkage as check_linkage  # noqa: E402
+from ._params import load_params as load_params  # noqa: E402
+from ._params import params_from_dict as params_from_dict  # noqa: E402
+from ._params import read_parameter_file as read_parameter_file  # noqa: E402
+from ._params import save_params as save_params  # noqa: E402
+from ._params import validate as validate  # noqa: E402
+
+try:
+    __version__ = importlib.metadata.version("bcvt-jax")
+except importlib.metadata.PackageNotFoundError:  # running from a source tree
+    __version__ = "0.0.0+local"

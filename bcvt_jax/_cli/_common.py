@@ -1,0 +1,87 @@
+"""Option parsing and output helpers shared by the subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import io
+from pathlib import Path
+
+import numpy as np
+
+from .._errors import BcvtError
+from .._params import Params, atomic_write, load_params
+
+
+def number_list(text: str) -> np.ndarray:
+    """``"200,250,300"`` or ``"200:600:50"`` (start:stop:step, stop included)."""
+    try:
+        if ":" in text:
+            parts = [float(x) for x in text.split(":")]
+            if len(parts) != 3:
+                raise ValueError
+            start, stop, step = parts
+            if step <= 0 or stop < start:
+                raise ValueError
+            n = int(np.floor((stop - start) / step + 1e-9)) + 1
+            return start + step * np.arange(n)
+        return np.array([float(x) for x in text.split(",") if x.strip()])
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a list like 200,250,300 or a range like 200:600:50"
+        ) from None
+
+
+def add_params_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--params", metavar="FILE.toml", default=None,
+        help="parameter file (TOML, [params] table); missing keys take the seed defaults",
+    )
+
+
+def params_from_args(args: argparse.Namespace) -> Params:
+    return load_params(args.params)
+
+
+def write_csv(path: str | Path, header: list[str], rows: np.ndarray, fmt: str = "%.10g") -> None:
+    """Write a CSV table whole or not at all."""
+    buf = io.StringIO()
+    np.savetxt(buf, np.atleast_2d(rows), delimiter=",", header=",".join(header),
+               comments="", fmt=fmt)
+    atomic_write(path, buf.getvalue())
+
+
+def print_table(header: list[str], rows: np.ndarray, fmt: str = "{:>12.6g}") -> None:
+    print("".join(f"{h:>16}" for h in header))
+    for row in np.atleast_2d(rows):
+        print("".join(f"{fmt.format(v):>16}" for v in row))
+
+
+def save_figure(fig, path: str | Path) -> None:
+    """Save a matplotlib figure whole or not at all."""
+    path = Path(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format=path.suffix.lstrip(".") or "png", dpi=120, bbox_inches="tight")
+    atomic_write(path, buf.getvalue())
+
+
+def figure_path(args: argparse.Namespace) -> Path | None:
+    """``--figure`` if given, else the ``--out`` path with ``.png``; None with --no-figure."""
+    if getattr(args, "no_figure", False):
+        return None
+    if getattr(args, "figure", None):
+        return Path(args.figure)
+    if getattr(args, "out", None):
+        return Path(args.out).with_suffix(".png")
+    return None
+
+
+def add_output_options(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument("--out", metavar="FILE.csv", help=f"write the {what} table here")
+    parser.add_argument("--figure", metavar="FILE.png",
+                        help="write the figure here (default: next to --out, as .png)")
+    parser.add_argument("--no-figure", action="store_true", help="do not draw the figure")
+
+
+def require(cond: bool, message: str) -> None:
+    if not cond:
+        raise BcvtError(message)

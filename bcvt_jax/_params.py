@@ -1,0 +1,310 @@
+"""Parameters of the Beale CVT: one pytree, seed defaults, validation, TOML files.
+
+Every name is a canonical name of ``MODEL.md`` section 4 (or one of the
+documented extensions below) and every value is in SI units. :class:`Params`
+is an ``equinox.Module``: its floating-point fields are JAX leaves, so a whole
+parameter set can be passed through ``jit``, differentiated with ``grad`` and
+stacked for ``vmap``; ``n_units`` changes array shapes and is static.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tempfile
+import tomllib
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import tomli_w
+
+from ._errors import LinkageError, ParameterError
+
+
+def _scalar(x):
+    return jnp.asarray(x, dtype=float)
+
+
+def _curve(x):
+    return None if x is None else jnp.asarray(x, dtype=float)
+
+
+def _p(default: float):
+    return eqx.field(default=default, converter=_scalar)
+
+
+class Params(eqx.Module):
+    """One parameter set of the transmission (SI units throughout).
+
+    Attributes:
+        r1, r2, r3, r4: ground link O2-O4, crank, coupler, rocker (beam) [m].
+        J_sprag: inertia of one sprag unit (housing + outer race) [kg m^2].
+        J_out: inertia of the output shaft with brake hub [kg m^2].
+        k_spring: rotational stiffness of the beam spring [N m/rad].
+        c_spring: viscous damping of the beam spring [N m s/rad].
+        kappa_sprag: Leamy-Wasfy coefficient of the sprag clutch [N m s/rad].
+        kappa_ground: the same for the grounded one-way clutch [N m s/rad].
+        sprag_eps: corner width of the smoothed clutch ramp [rad/s].
+        w_reg: speed below which Coulomb brake and bearing drag are
+            regularised (tanh) [rad/s].
+        brake_torque: sliding torque of the disc brake [N m].
+        bearing_tau0, bearing_tau_sat: bearing drag at rest and above
+            ``bearing_w_sat`` [N m]; linear in between.
+        bearing_w_sat: speed where bearing drag saturates [rad/s].
+        joint_friction, joint_radius: lumped friction coefficient and bearing
+            radius [m] of the coupler joints (seed eqs. 8-9); they bound the
+            mechanical advantage at the toggle positions.
+        beam_E, beam_width, beam_thickness, beam_length: the beam spring as
+            built [Pa, m, m, m], for bending stress.
+        sprag_mass, sprag_com_offset: mass [kg] and centre-of-mass offset [m]
+            of a sprag unit from its axis, for bearing loads.
+        spring_deflection, spring_torque: optional tabulated torque-deflection
+            curve of the spring [rad, N m] (both or neither); replaces the
+            linear ``k_spring`` where a model supports it.
+        n_units: number of sprag units, at crank phase offsets ``360/n_units``
+            degrees on one output shaft (static: it sets array shapes).
+    """
+
+    r1: jnp.ndarray = _p(0.229)
+    r2: jnp.ndarray = _p(0.032)
+    r3: jnp.ndarray = _p(0.178)
+    r4: jnp.ndarray = _p(0.178)
+    J_sprag: jnp.ndarray = _p(0.004371)
+    J_out: jnp.ndarray = _p(0.00161289)
+    k_spring: jnp.ndarray = _p(24.07)
+    c_spring: jnp.ndarray = _p(0.00175)
+    kappa_sprag: jnp.ndarray = _p(1000.0)
+    kappa_ground: jnp.ndarray = _p(1000.0)
+    sprag_eps: jnp.ndarray = _p(1e-3)
+    w_reg: jnp.ndarray = _p(1e-3)
+    brake_torque: jnp.ndarray = _p(0.0)
+    bearing_tau0: jnp.ndarray = _p(0.09)
+    bearing_tau_sat: jnp.ndarray = _p(0.1787)
+    bearing_w_sat: jnp.ndarray = _p(8.0)
+    joint_friction: jnp.ndarray = _p(0.0015)
+    joint_radius: jnp.ndarray = _p(0.005)
+    beam_E: jnp.ndarray = _p(22.2e9)
+    beam_width: jnp.ndarray = _p(0.0308)
+    beam_thickness: jnp.ndarray = _p(0.0019)
+    beam_length: jnp.ndarray = _p(0.1418)
+    sprag_mass: jnp.ndarray = _p(0.0)
+    sprag_com_offset: jnp.ndarray = _p(0.0)
+    spring_deflection: jnp.ndarray | None = eqx.field(default=None, converter=_curve)
+    spring_torque: jnp.ndarray | None = eqx.field(default=None, converter=_curve)
+    n_units: int = eqx.field(default=1, static=True)
+
+    def replace(self, **changes: Any) -> Params:
+        """A copy with some values changed, e.g. ``p.replace(k_spring=30.0)``."""
+        unknown = [k for k in changes if k not in PARAMETER_NAMES]
+        if unknown:
+            raise ParameterError(f"unknown parameter {unknown[0]!r}{_suggest(unknown[0])}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain Python values, as written to a parameter file."""
+        out: dict[str, Any] = {}
+        for name in PARAMETER_NAMES:
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if name == "n_units":
+                out[name] = int(v)
+            elif name in CURVE_NAMES:
+                out[name] = [float(x) for x in np.asarray(v)]
+            else:
+                out[name] = float(v)
+        return out
+
+
+PARAMETER_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Params))
+CURVE_NAMES = ("spring_deflection", "spring_torque")
+SCALAR_NAMES: tuple[str, ...] = tuple(
+    n for n in PARAMETER_NAMES if n not in CURVE_NAMES and n != "n_units"
+)
+
+# Units and sources, for files, tables and messages.
+UNITS = {
+    **dict.fromkeys(["r1", "r2", "r3", "r4", "joint_radius", "beam_width", "beam_thickness",
+                     "beam_length", "sprag_com_offset"], "m"),
+    "J_sprag": "kg m^2", "J_out": "kg m^2", "k_spring": "N m/rad", "c_spring": "N m s/rad",
+    "kappa_sprag": "N m s/rad", "kappa_ground": "N m s/rad", "sprag_eps": "rad/s",
+    "w_reg": "rad/s", "brake_torque": "N m", "bearing_tau0": "N m", "bearing_tau_sat": "N m",
+    "bearing_w_sat": "rad/s", "joint_friction": "-", "beam_E": "Pa", "sprag_mass": "kg",
+    "spring_deflection": "rad", "spring_torque": "N m", "n_units": "-",
+}
+
+_POSITIVE = {"r1", "r2", "r3", "r4", "J_sprag", "J_out", "k_spring", "kappa_sprag",
+             "kappa_ground", "sprag_eps", "w_reg", "bearing_w_sat", "beam_E", "beam_width",
+             "beam_thickness", "beam_length"}
+_NONNEGATIVE = {"c_spring", "brake_torque", "bearing_tau0", "bearing_tau_sat",
+                "joint_friction", "joint_radius", "sprag_mass", "sprag_com_offset"}
+
+# Tables a parameter file may hold besides [params]; their contents belong to
+# the modules that use them (rig calibration, fit results, design settings).
+KNOWN_TABLES = ("params", "sources", "rig", "uncertainty", "correlation", "fit", "design",
+                "constraints", "synthetic")
+
+
+def _suggest(name: str) -> str:
+    import difflib
+
+    close = difflib.get_close_matches(name, PARAMETER_NAMES, n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f"parameter {name!r} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ParameterError(f"parameter {name!r} must be finite, got {value!r}")
+    return float(value)
+
+
+def params_from_dict(values: Mapping[str, Any], base: Params | None = None) -> Params:
+    """Build and validate :class:`Params` from plain values (a ``[params]`` table).
+
+    Missing names keep the value of ``base`` (the seed defaults if ``None``).
+    Raises :class:`ParameterError` naming the first bad key.
+    """
+    base = Params() if base is None else base
+    changes: dict[str, Any] = {}
+    for name, value in values.items():
+        if name not in PARAMETER_NAMES:
+            raise ParameterError(f"unknown parameter {name!r}{_suggest(name)}")
+        if name == "n_units":
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ParameterError(f"parameter 'n_units' must be a whole number, got {value!r}")
+            changes[name] = value
+        elif name in CURVE_NAMES:
+            if not isinstance(value, Sequence) or isinstance(value, str):
+                raise ParameterError(f"parameter {name!r} must be a list of numbers")
+            changes[name] = [_number(name, v) for v in value]
+        else:
+            changes[name] = _number(name, value)
+    p = dataclasses.replace(base, **changes)
+    validate(p)
+    return p
+
+
+def validate(p: Params) -> Params:
+    """Check that ``p`` is physical; raise :class:`ParameterError` naming the key.
+
+    Works on concrete values only (call it at the boundary, not under ``jit``).
+    """
+    for name in SCALAR_NAMES:
+        v = float(getattr(p, name))
+        if not math.isfinite(v):
+            raise ParameterError(f"parameter {name!r} must be finite, got {v}")
+        if name in _POSITIVE and v <= 0:
+            raise ParameterError(f"parameter {name!r} must be positive, got {v:g} {UNITS[name]}")
+        if name in _NONNEGATIVE and v < 0:
+            raise ParameterError(
+                f"parameter {name!r} must not be negative, got {v:g} {UNITS[name]}"
+            )
+    if p.n_units < 1:
+        raise ParameterError(f"parameter 'n_units' must be at least 1, got {p.n_units}")
+    _validate_curve(p)
+    check_linkage(p)
+    return p
+
+
+def _validate_curve(p: Params) -> None:
+    d, t = p.spring_deflection, p.spring_torque
+    if d is None and t is None:
+        return
+    if d is None or t is None:
+        missing = "spring_torque" if t is None else "spring_deflection"
+        raise ParameterError(f"parameter {missing!r} is needed with the other spring curve list")
+    d, t = np.asarray(d), np.asarray(t)
+    if d.ndim != 1 or d.shape != t.shape or d.size < 2:
+        raise ParameterError(
+            "parameters 'spring_deflection' and 'spring_torque' must be lists of equal length >= 2"
+        )
+    if d[0] != 0 or t[0] != 0:
+        raise ParameterError("parameter 'spring_deflection' must start at 0 rad with 0 N m torque")
+    if np.any(np.diff(d) <= 0):
+        raise ParameterError("parameter 'spring_deflection' must be strictly increasing")
+    if np.any(np.diff(t) <= 0):
+        raise ParameterError("parameter 'spring_torque' must be strictly increasing")
+
+
+def check_linkage(p: Params) -> None:
+    """Refuse link lengths that are not an assemblable Grashof crank-rocker.
+
+    The crank ``r2`` must be the shortest link and ``S + L < P + Q`` (strictly:
+    a change-point linkage locks up). Raises :class:`LinkageError`.
+    """
+    r = {k: float(getattr(p, k)) for k in ("r1", "r2", "r3", "r4")}
+    shortest = min(r, key=r.get)
+    if r[shortest] < r["r2"]:
+        raise LinkageError(
+            f"parameter 'r2' = {r['r2']:g} m must be the shortest link for a crank-rocker, "
+            f"but {shortest} = {r[shortest]:g} m is shorter"
+        )
+    s, longest = r["r2"], max(r.values())
+    name_l = max(r, key=r.get)
+    if s + longest >= sum(r.values()) - s - longest:
+        raise LinkageError(
+            f"links are not Grashof: r2 + {name_l} = {s + longest:g} m must be less than the "
+            f"other two ({sum(r.values()) - s - longest:g} m); the crank cannot turn fully"
+        )
+
+
+def read_parameter_file(path: str | os.PathLike) -> tuple[Params, dict[str, Any]]:
+    """Read a TOML parameter file: the validated ``[params]`` and its other tables."""
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            doc = tomllib.load(f)
+    except FileNotFoundError:
+        raise ParameterError(f"parameter file {str(path)!r} not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ParameterError(f"parameter file {str(path)!r} is not valid TOML: {e}") from None
+    for table in doc:
+        if table not in KNOWN_TABLES:
+            raise ParameterError(
+                f"{path.name}: unknown table [{table}] (known: {', '.join(KNOWN_TABLES)})"
+            )
+    values = doc.get("params", {})
+    if not isinstance(values, dict):
+        raise ParameterError(f"{path.name}: 'params' must be a table")
+    try:
+        p = params_from_dict(values)
+    except ParameterError as e:
+        raise type(e)(f"{path.name}: {e}") from None
+    return p, {k: v for k, v in doc.items() if k != "params"}
+
+
+def load_params(path: str | os.PathLike | None = None) -> Params:
+    """The parameters of a TOML file (``None``: the seed defaults)."""
+    return Params() if path is None else read_parameter_file(path)[0]
+
+
+def atomic_write(path: str | os.PathLike, data: bytes | str) -> None:
+    """Write a file whole or not at all (temporary file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    raw = data.encode() if isinstance(data, str) else data
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(raw)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_params(path: str | os.PathLike, p: Params, **tables: Mapping[str, Any]) -> None:
+    """Write ``p`` as ``[params]`` plus any further tables (``fit=...``, ...)."""
+    for name in tables:
+        if name not in KNOWN_TABLES:
+            raise ParameterError(f"unknown table [{name}]")
+    doc = {"params": p.to_dict(), **{k: dict(v) for k, v in tables.items()}}
+    atomic_write(path, tomli_w.dumps(doc))
