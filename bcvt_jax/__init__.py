@@ -34,6 +34,17 @@ from ._params import params_from_dict as params_from_dict  # noqa: E402
 from ._params import read_parameter_file as read_parameter_file  # noqa: E402
 from ._params import save_params as save_params  # noqa: E402
 from ._params import validate as validate  # noqa: E402
+from ._plots import draw_linkage as draw_linkage  # noqa: E402
+from ._plots import kinematics_figure as kinematics_figure  # noqa: E402
+from ._plots import pseudostatic_figure as pseudostatic_figure  # noqa: E402
+from ._pseudostatic import engagement_crank_angle as engagement_crank_angle  # noqa: E402
+from ._pseudostatic import input_torque as input_torque  # noqa: E402
+from ._pseudostatic import mechanical_advantage as mechanical_advantage  # noqa: E402
+from ._pseudostatic import pseudostatic_speed_ratio as pseudostatic_speed_ratio  # noqa: E402
+from ._pseudostatic import torque_demand as torque_demand  # noqa: E402
+from ._spring import beam_stress as beam_stress  # noqa: E402
+from ._spring import spring_deflection as spring_deflection  # noqa: E402
+from ._spring import spring_torque as spring_torque  # noqa: E402
 
 try:
     __version__ = importlib.metadata.version("bcvt-jax")

@@ -246,12 +246,13 @@ def check_linkage(p: Params) -> None:
             f"parameter 'r2' = {r['r2']:g} m must be the shortest link for a crank-rocker, "
             f"but {shortest} = {r[shortest]:g} m is shorter"
         )
-    s, longest = r["r2"], max(r.values())
     name_l = max(r, key=r.get)
-    if s + longest >= sum(r.values()) - s - longest:
+    s_l = r["r2"] + r[name_l]
+    p_q = sum(v for k, v in r.items() if k not in ("r2", name_l))
+    if s_l >= p_q * (1 - 1e-12):
         raise LinkageError(
-            f"links are not Grashof: r2 + {name_l} = {s + longest:g} m must be less than the "
-            f"other two ({sum(r.values()) - s - longest:g} m); the crank cannot turn fully"
+            f"links are not Grashof: r2 + {name_l} = {s_l:g} m must be less than the "
+            f"other two ({p_q:g} m); the crank cannot turn fully"
         )
 
 

@@ -50,10 +50,11 @@ def write_csv(path: str | Path, header: list[str], rows: np.ndarray, fmt: str = 
     atomic_write(path, buf.getvalue())
 
 
-def print_table(header: list[str], rows: np.ndarray, fmt: str = "{:>12.6g}") -> None:
-    print("".join(f"{h:>16}" for h in header))
+def print_table(header: list[str], rows: np.ndarray, fmt: str = "{:.6g}") -> None:
+    widths = [max(12, len(h) + 2) for h in header]
+    print("".join(f"{h:>{w}}" for h, w in zip(header, widths)))
     for row in np.atleast_2d(rows):
-        print("".join(f"{fmt.format(v):>16}" for v in row))
+        print("".join(f"{fmt.format(v):>{w}}" for v, w in zip(row, widths)))
 
 
 def save_figure(fig, path: str | Path) -> None:

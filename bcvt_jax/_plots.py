@@ -1,0 +1,69 @@
+"""Figures of the linkage, its kinematics and the pseudo-static curve (matplotlib)."""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from ._kinematics import fourbar, joint_positions, rocker_extremes
+from ._params import Params
+
+
+def draw_linkage(ax, p: Params, th2_deg, *, color="C0", alpha=1.0, label=None):
+    """Draw the four-bar at crank angle ``th2_deg`` [deg] on ``ax`` (lengths in mm)."""
+    o2, a, b, o4 = (np.array(pt, dtype=float) * 1e3
+                    for pt in joint_positions(p, np.radians(th2_deg)))
+    xs = [o2[0], a[0], b[0], o4[0]]
+    ys = [o2[1], a[1], b[1], o4[1]]
+    ax.plot(xs, ys, "-o", color=color, alpha=alpha, lw=2, ms=4, label=label)
+    ax.plot([o2[0], o4[0]], [0, 0], color="0.4", lw=1, ls="--")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+
+
+def kinematics_figure(p: Params, th2_deg):
+    """Rocker angle, instantaneous speed ratio k24 and transmission angle vs crank
+    angle (the seed's figs. 29, 33, 30), with the toggle positions marked."""
+    fb = fourbar(p, np.radians(th2_deg))
+    ext = rocker_extremes(p)
+    toggles = np.degrees([float(ext.th2_bottom), float(ext.th2_top)])
+    fig, axes = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    series = [
+        (np.degrees(fb.th4), "rocker angle th4 [deg]"),
+        (np.asarray(fb.k24), "k24 = dth4/dth2 [-]"),
+        (np.degrees(fb.mu), "transmission angle [deg]"),
+    ]
+    for ax, (y, label) in zip(axes, series):
+        ax.plot(th2_deg, y, color="C0")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        for t in toggles:
+            ax.axvline(t, color="C3", lw=0.8, ls=":")
+    axes[1].axhline(0, color="0.3", lw=0.8)
+    axes[0].set_title(
+        f"swing {np.degrees(float(ext.swing)):.2f} deg; toggles at th2 = "
+        f"{toggles[0]:.1f} and {toggles[1]:.1f} deg (dotted)"
+    )
+    axes[-1].set_xlabel("crank angle th2 [deg]")
+    axes[-1].set_xlim(th2_deg[0], th2_deg[-1])
+    fig.tight_layout()
+    return fig
+
+
+def pseudostatic_figure(torque, ratio, *, labels=None):
+    """Speed ratio vs output torque demand (the seed's fig. 41); ``ratio`` may be
+    2-D (one column per curve, named by ``labels``)."""
+    ratio = np.asarray(ratio)
+    ratio = ratio[:, None] if ratio.ndim == 1 else ratio
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for j in range(ratio.shape[1]):
+        ax.plot(torque, ratio[:, j], "o-", ms=3, label=None if labels is None else labels[j])
+    ax.set_xlabel("brake torque [N m]")
+    ax.set_ylabel("speed ratio (output / crank) [-]")
+    ax.set_title("pseudo-static speed ratio")
+    ax.grid(alpha=0.3)
+    if labels is not None:
+        ax.legend()
+    fig.tight_layout()
+    return fig

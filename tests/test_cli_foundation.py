@@ -1,0 +1,51 @@
+"""`bcvt kinematics` and `bcvt pseudostatic`: tables, figures, one-line errors."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from bcvt_jax._cli import main
+
+
+def test_kinematics_table_and_figure(tmp_path):
+    out = tmp_path / "kin.csv"
+    assert main(["kinematics", "--out", str(out)]) == 0
+    header = out.read_text().splitlines()[0]
+    assert header.startswith("theta2_deg,theta3_deg,theta4_deg,k24,transmission_angle_deg")
+    table = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert table.shape == (360, 5)
+    assert table[:, 2].min() == pytest.approx(119.40, abs=0.05)
+    assert (tmp_path / "kin.png").stat().st_size > 10_000
+
+
+def test_pseudostatic_table(tmp_path):
+    out = tmp_path / "ps.csv"
+    assert main(["pseudostatic", "--torque", "0:7:0.5", "--out", str(out)]) == 0
+    assert out.read_text().startswith("brake_torque,speed_ratio")
+    table = np.loadtxt(out, delimiter=",", skiprows=1)
+    np.testing.assert_allclose(table[:, 0], np.arange(0, 7.01, 0.5))
+    assert table[0, 1] == pytest.approx(0.05771, abs=1e-4)
+    assert table[5, 1] == pytest.approx(0.04118, abs=1e-4)
+    assert (tmp_path / "ps.png").exists()
+
+
+@pytest.mark.parametrize(
+    "text, word",
+    [("k_sprng = 30.0", "k_sprng"), ("J_sprag = -0.004", "J_sprag"), ("r2 = 0.3", "r2")],
+)
+def test_bad_parameter_file_gives_one_line_and_status_2(tmp_path, text, word):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f"[params]\n{text}\n")
+    out = tmp_path / "never.csv"
+    proc = subprocess.run(
+        [sys.executable, "-m", "bcvt_jax", "pseudostatic", "--params", str(bad),
+         "--out", str(out)],
+        capture_output=True, text=True,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("bcvt: error:") and word in lines[0]
+    assert "Traceback" not in proc.stderr
+    assert not out.exists()
