@@ -67,3 +67,32 @@ def pseudostatic_figure(torque, ratio, *, labels=None):
         ax.legend()
     fig.tight_layout()
     return fig
+
+
+def design_figure(target, achieved, design: Params, reference: Params):
+    """Target vs achieved speed ratio (per input speed), and the new linkage
+    drawn beside the reference (seed) linkage at their bottom toggles."""
+    rpm = np.asarray(target.rpm)
+    torque = np.asarray(target.brake_torque)
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for j, speed in enumerate(np.unique(rpm)):
+        sel = rpm == speed
+        order = np.argsort(torque[sel])
+        ax0.plot(torque[sel][order], np.asarray(target.speed_ratio)[sel][order], "o",
+                 color=f"C{j}", mfc="none", label=f"target {speed:.0f} rpm")
+        ax0.plot(torque[sel][order], np.asarray(achieved)[sel][order], "-", color=f"C{j}",
+                 label=f"design {speed:.0f} rpm")
+    ax0.set_xlabel("brake torque [N m]")
+    ax0.set_ylabel("speed ratio [-]")
+    ax0.set_title("target (circles) and achieved (lines)")
+    ax0.grid(alpha=0.3)
+    ax0.legend(fontsize=7)
+    for p, color, label in [(reference, "0.6", "reference"), (design, "C3", "design")]:
+        ext = rocker_extremes(p)
+        for k, th2 in enumerate((ext.th2_bottom, ext.th2_top)):
+            draw_linkage(ax1, p, np.degrees(float(th2)), color=color,
+                         label=label if k == 0 else None, alpha=1.0 if k == 0 else 0.5)
+    ax1.set_title("linkages at their two toggle positions")
+    ax1.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,93 @@
+"""``bcvt design``: link lengths and spring for a target torque-speed-ratio curve."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from . import _common
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "design",
+        help="optimise link lengths and spring to follow a target speed-ratio curve",
+        description="Find link lengths and spring stiffness (or any free parameters) whose "
+        "steady-state speed ratio follows a target table (rpm,brake_torque,speed_ratio), "
+        "within the constraints of a buildable crank-rocker. Constraint limits come from the "
+        "[constraints] table of --params and from --constraint NAME=VALUE.",
+    )
+    _common.add_params_option(p)
+    p.add_argument("--target", required=True, metavar="CURVE.csv",
+                   help="target table with columns rpm,brake_torque,speed_ratio")
+    p.add_argument("--free", default="r1,r2,r3,r4,k_spring", metavar="NAMES",
+                   help="comma-separated parameters to optimise (default r1,r2,r3,r4,k_spring)")
+    p.add_argument("--out", required=True, metavar="DESIGN.toml",
+                   help="write the design here (only on success)")
+    p.add_argument("--model", choices=("dynamic", "pseudostatic"), default="dynamic",
+                   help="speed-ratio model: the dynamic steady state (default) or the fast "
+                   "pseudo-static one, for a first design")
+    p.add_argument("--starts", type=int, default=4, help="starting points (default 4)")
+    p.add_argument("--max-steps", type=int, default=60,
+                   help="solver steps per penalty round (default 60)")
+    p.add_argument("--tolerance", type=float, default=0.02,
+                   help="accepted RMS error as a fraction of the target's range (default 0.02)")
+    p.add_argument("--constraint", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a constraint limit, e.g. transmission_angle_min_deg=45")
+    p.add_argument("--figure", metavar="FILE.png",
+                   help="figure of target vs achieved (default: next to --out, as .png)")
+    p.add_argument("--no-figure", action="store_true", help="do not draw the figure")
+    p.set_defaults(run=run)
+
+
+def _constraint_table(base: dict, overrides: list[str]) -> dict:
+    table = dict(base)
+    for item in overrides:
+        name, sep, value = item.partition("=")
+        _common.require(bool(sep), f"--constraint {item!r} must look like NAME=VALUE")
+        try:
+            table[name.strip()] = float(value)
+        except ValueError:
+            raise _common.BcvtError(f"--constraint {item!r}: {value!r} is not a number") from None
+    return table
+
+
+def run(args) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+    from .._design import Constraints, design, read_target
+    from .._params import Params, read_parameter_file, save_params
+    from .._plots import design_figure
+
+    if args.params:
+        start, tables = read_parameter_file(args.params)
+    else:
+        start, tables = Params(), {}
+    constraints = Constraints.from_table(_constraint_table(tables.get("constraints", {}),
+                                                           args.constraint))
+    target = read_target(args.target)
+    _common.require(args.starts >= 1, "--starts must be at least 1")
+    free = [n for n in args.free.split(",") if n.strip()]
+    print(f"design: {len(free)} free parameters ({', '.join(free)}), {target.rpm.size} target "
+          f"points, {args.model} model, {args.starts} starts")
+    result = design(target, start, free=free, constraints=constraints, model=args.model,
+                    n_starts=args.starts, max_steps=args.max_steps, tolerance=args.tolerance)
+    summary = {
+        "target": str(args.target), "model": args.model, "free": free,
+        "rms_error_of_range": result.rms_error, "steps": result.steps,
+        "binding_constraints": list(result.binding),
+    }
+    save_params(args.out, result.params, design=summary,
+                constraints=constraints.__dict__)
+    for name in free:
+        print(f"  {name:>12} = {float(getattr(result.params, name)):.6g}"
+              f"   (start {float(getattr(start, name)):.6g})")
+    print(f"RMS error {100 * result.rms_error:.2f} % of the target's range; binding: "
+          f"{', '.join(result.binding) or 'none'}")
+    print(f"wrote {args.out}")
+    if not args.no_figure:
+        fig_path = Path(args.figure) if args.figure else Path(args.out).with_suffix(".png")
+        _common.save_figure(design_figure(target, result.achieved, result.params, start),
+                            fig_path)
+        print(f"wrote {fig_path}")

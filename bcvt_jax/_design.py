@@ -1,0 +1,276 @@
+"""Design optimisation: link lengths and spring for a target torque-speed-ratio curve.
+
+The designer gives target points (rpm, brake torque, speed ratio). The
+objective is the error of the model's steady-state speed ratio at those points
+(all in one vectorised evaluation), relative to the target's range. The
+design must stay buildable (:class:`Constraints`): a Grashof crank-rocker with
+a margin, a transmission angle inside limits over the whole cycle, link
+lengths inside bounds, peak link force and beam bending stress under limits,
+and enough spring travel to engage at every target point. Bounds are kept by
+the transform of :mod:`._freeparams`; the other constraints by penalty
+residuals whose weight grows until the design is feasible.
+
+Peak link force and beam stress are the pseudo-static estimates at the
+largest target torque (spring torque = torque demand): the loads the spring
+is designed to carry, not inertial peaks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._errors import FitError, ParameterError
+from ._freeparams import FreeSet, free_set
+from ._kinematics import fourbar, rocker_extremes
+from ._lsq import least_squares
+from ._params import Params
+from ._pseudostatic import pseudostatic_speed_ratio, torque_demand
+from ._spring import beam_stress, spring_deflection
+from ._tables import read_csv_columns
+
+DEFAULT_FREE = ("r1", "r2", "r3", "r4", "k_spring")
+LINKS = ("r1", "r2", "r3", "r4")
+
+
+@dataclasses.dataclass(frozen=True)
+class Constraints:
+    """Limits a design must respect (a ``[constraints]`` table of a parameter file).
+
+    Attributes:
+        grashof_margin: how much shorter [m] the crank must be than every other
+            link, and ``r2 + L`` than ``P + Q``.
+        transmission_angle_min_deg, transmission_angle_max_deg: limits of the
+            transmission angle over the whole crank turn [deg].
+        link_min, link_max: bounds of every free link length [m].
+        k_spring_min, k_spring_max: bounds of the spring stiffness [N m/rad].
+        link_force_max: peak coupler force [N].
+        beam_stress_max: peak bending stress of the beam spring [Pa].
+        engagement_margin_deg: rocker travel [deg] that must remain after the
+            spring has deflected under the largest target torque.
+    """
+
+    grashof_margin: float = 0.005
+    transmission_angle_min_deg: float = 40.0
+    transmission_angle_max_deg: float = 140.0
+    link_min: float = 0.01
+    link_max: float = 0.5
+    k_spring_min: float = 1.0
+    k_spring_max: float = 500.0
+    link_force_max: float = 2000.0
+    beam_stress_max: float = 600e6
+    engagement_margin_deg: float = 0.5
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any] | None) -> Constraints:
+        table = dict(table or {})
+        known = {f.name for f in dataclasses.fields(cls)}
+        for k, v in table.items():
+            if k not in known:
+                raise ParameterError(f"unknown constraint {k!r} (known: {', '.join(sorted(known))})")
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ParameterError(f"constraint {k!r} must be a number, got {v!r}")
+        c = cls(**{k: float(v) for k, v in table.items()})
+        if not 0 < c.link_min < c.link_max:
+            raise ParameterError("constraints need 0 < link_min < link_max")
+        if not 0 <= c.transmission_angle_min_deg < c.transmission_angle_max_deg <= 180:
+            raise ParameterError("constraints need 0 <= transmission_angle_min_deg < "
+                                 "transmission_angle_max_deg <= 180")
+        return c
+
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        return {**{n: (self.link_min, self.link_max) for n in LINKS},
+                "k_spring": (self.k_spring_min, self.k_spring_max)}
+
+
+class Target(eqx.Module):
+    """Target operating points and speed ratios, shape (n,) each."""
+
+    rpm: jnp.ndarray
+    brake_torque: jnp.ndarray
+    speed_ratio: jnp.ndarray
+
+
+def read_target(path) -> Target:
+    """Read a target curve CSV with columns ``rpm,brake_torque,speed_ratio``."""
+    cols = read_csv_columns(path, ("rpm", "brake_torque", "speed_ratio"))
+    t = Target(rpm=jnp.asarray(cols["rpm"]), brake_torque=jnp.asarray(cols["brake_torque"]),
+               speed_ratio=jnp.asarray(cols["speed_ratio"]))
+    if np.any(np.asarray(t.rpm) <= 0):
+        raise ParameterError(f"{path}: rpm must be positive")
+    if np.any(np.asarray(t.brake_torque) < 0):
+        raise ParameterError(f"{path}: brake_torque must not be negative")
+    if np.any(np.asarray(t.speed_ratio) < 0):
+        raise ParameterError(f"{path}: speed_ratio must not be negative")
+    return t
+
+
+def model_speed_ratio(p: Params, target: Target, model: str = "dynamic"):
+    """Steady-state speed ratio at the target's operating points, shape (n,)."""
+    if model == "pseudostatic":
+        return pseudostatic_speed_ratio(p, target.brake_torque)
+    if model == "dynamic":
+        from ._simulate import steady_speed_ratio
+
+        return steady_speed_ratio(p, target.rpm, target.brake_torque)
+    raise ParameterError(f"unknown model {model!r} (use 'dynamic' or 'pseudostatic')")
+
+
+def constraint_margins(p: Params, target: Target, c: Constraints) -> dict[str, jnp.ndarray]:
+    """Each constraint as a dimensionless margin: >= 0 where it holds."""
+    m = c.grashof_margin
+    r = {n: getattr(p, n) for n in LINKS}
+    th2 = jnp.linspace(0.0, 2 * jnp.pi, 361)
+    mu = fourbar(p, th2).mu
+    t_max = torque_demand(p, jnp.max(target.brake_torque))
+    swing = rocker_extremes(p).swing
+    return {
+        "crank shorter than ground link r1": (r["r1"] - r["r2"] - m) / r["r1"],
+        "crank shorter than coupler r3": (r["r3"] - r["r2"] - m) / r["r3"],
+        "crank shorter than rocker r4": (r["r4"] - r["r2"] - m) / r["r4"],
+        "Grashof (r2 + r1 < r3 + r4)": (r["r3"] + r["r4"] - r["r2"] - r["r1"] - m) / r["r1"],
+        "Grashof (r2 + r3 < r1 + r4)": (r["r1"] + r["r4"] - r["r2"] - r["r3"] - m) / r["r1"],
+        "Grashof (r2 + r4 < r1 + r3)": (r["r1"] + r["r3"] - r["r2"] - r["r4"] - m) / r["r1"],
+        "transmission angle minimum": (jnp.degrees(jnp.min(mu)) - c.transmission_angle_min_deg)
+        / 90.0,
+        "transmission angle maximum": (c.transmission_angle_max_deg - jnp.degrees(jnp.max(mu)))
+        / 90.0,
+        "peak link force": 1.0 - t_max / (p.r4 * jnp.min(jnp.abs(jnp.sin(mu))))
+        / c.link_force_max,
+        "beam bending stress": 1.0 - beam_stress(p, t_max) / c.beam_stress_max,
+        "engagement at every target point": (
+            swing - spring_deflection(p, t_max) - jnp.radians(c.engagement_margin_deg)
+        ) / swing,
+    }
+
+
+class DesignResult(eqx.Module):
+    """A design and how well it meets the target.
+
+    Attributes:
+        params: the design (seed values for everything not free).
+        achieved: its speed ratio at the target points, shape (n,).
+        rms_error: RMS of (achieved - target) as a fraction of the target's range.
+        margins: constraint margins (>= 0 holds), by constraint name.
+        binding: names of constraints that are active (margin below 1 %).
+        feasible: every constraint holds.
+        steps: solver steps of the best start.
+    """
+
+    params: Params
+    achieved: jnp.ndarray
+    rms_error: float
+    margins: dict
+    binding: tuple
+    feasible: bool
+    steps: int
+
+
+def _target_scale(target: Target):
+    sr = np.asarray(target.speed_ratio)
+    span = float(sr.max() - sr.min())
+    return span if span > 0 else max(float(abs(sr.mean())), 1e-3)
+
+
+def design(
+    target: Target,
+    start: Params,
+    *,
+    free: Sequence[str] = DEFAULT_FREE,
+    constraints: Constraints = Constraints(),
+    model: str = "dynamic",
+    n_starts: int = 4,
+    seed: int = 0,
+    max_steps: int = 60,
+    tolerance: float = 0.02,
+    progress: bool = True,
+) -> DesignResult:
+    """Find free parameter values whose speed ratios follow ``target``.
+
+    Runs Levenberg-Marquardt from ``start`` and ``n_starts - 1`` random points
+    in the bounds (one vmapped batch), with penalty weights raised until the
+    best design is feasible. Raises :class:`FitError` when no feasible design
+    meets the target within ``tolerance`` (RMS, fraction of the target's
+    range), naming the binding constraints.
+    """
+    fs = free_set(free, start, constraints.bounds())
+    scale = _target_scale(target)
+    y_start = fs.to_y(start)
+    key = jax.random.PRNGKey(seed)
+    y0 = jnp.concatenate([y_start[None], y_start[None] + jax.random.normal(
+        key, (max(n_starts, 1) - 1, len(fs.names)))], axis=0)
+
+    def margins_of(y):
+        return constraint_margins(fs.to_params(start, y), target, constraints)
+
+    y_best = None
+    for weight in (1e2, 1e4, 1e6):
+        problem = _Problem(fs=fs, start=start, target=target, y_start=y_start,
+                           weight=jnp.asarray(weight), scale=scale, constraints=constraints,
+                           model=model)
+        res = least_squares(
+            _residuals, y0, problem, max_steps=max_steps,
+            describe=lambda y: fs.describe(fs.to_params(start, y)),
+            label=f"design (penalty {weight:.0e})", progress=progress,
+        )
+        y_best = res.y
+        if all(float(v) >= 0 for v in margins_of(res.y).values()):
+            break
+        y0 = res.y_all  # continue every start with a stiffer penalty
+    return _result(fs, start, target, constraints, model, y_best, int(res.steps), scale,
+                   tolerance)
+
+
+class _Problem(eqx.Module):
+    """Everything the design residuals need besides the free coordinates."""
+
+    fs: FreeSet
+    start: Params
+    target: Target
+    y_start: jnp.ndarray
+    weight: jnp.ndarray
+    scale: float = eqx.field(static=True)
+    constraints: Constraints = eqx.field(static=True)
+    model: str = eqx.field(static=True)
+
+
+def _residuals(y, pb: _Problem):
+    tight = 1e-3  # aim slightly inside each constraint so the optimum holds it exactly
+    p = pb.fs.to_params(pb.start, y)
+    err = (model_speed_ratio(p, pb.target, pb.model) - pb.target.speed_ratio) / pb.scale
+    g = jnp.stack(list(constraint_margins(p, pb.target, pb.constraints).values()))
+    # A faint pull towards the start picks, among designs that meet the target
+    # equally well, the one closest to the designer's starting point.
+    pull = 1e-4 * (y - pb.y_start) / np.sqrt(y.size)
+    return jnp.concatenate([err / np.sqrt(err.size), pull,
+                            jnp.sqrt(pb.weight) * jax.nn.relu(tight - g)])
+
+
+def _result(fs, start, target, c, model, y, steps, scale, tolerance) -> DesignResult:
+    p = fs.to_params(start, y)
+    achieved = model_speed_ratio(p, target, model)
+    rms = float(jnp.sqrt(jnp.mean((achieved - target.speed_ratio) ** 2)) / scale)
+    margins = {k: float(v) for k, v in constraint_margins(p, target, c).items()}
+    binding = tuple(k for k, v in margins.items() if v < 1e-2)
+    feasible = all(v >= 0 for v in margins.values())
+    result = DesignResult(params=p, achieved=achieved, rms_error=rms, margins=margins,
+                          binding=binding, feasible=feasible, steps=steps)
+    if not feasible or rms > tolerance:
+        violated = [k for k, v in margins.items() if v < 0]
+        why = (f"violates {', '.join(violated)}" if violated else
+               f"binding: {', '.join(binding)}" if binding else
+               "no constraint binds: try more --starts or other free parameters")
+        err = FitError(
+            f"the target cannot be met within the constraints: the best design misses it by "
+            f"{100 * rms:.1f} % RMS of the target's range (tolerance {100 * tolerance:.1f} %); "
+            f"{why}"
+        )
+        err.result = result  # the best design found, for inspection
+        raise err
+    return result

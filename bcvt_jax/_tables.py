@@ -1,0 +1,49 @@
+"""Reading the project's CSV tables (header row, then numbers) with clear errors."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ._errors import ParameterError
+
+
+def read_csv_columns(path, required: Sequence[str]) -> dict[str, np.ndarray]:
+    """Columns of a CSV file by header name; ``required`` names must be present.
+
+    Raises :class:`ParameterError` naming the file and the problem (missing file
+    or column, a non-numeric or short row, no data rows).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ParameterError(f"table {str(path)!r} not found") from None
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise ParameterError(f"{path.name}: the table is empty")
+    header = [h.strip() for h in lines[0].split(",")]
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise ParameterError(
+            f"{path.name}: missing column {missing[0]!r} (header is {','.join(header)})"
+        )
+    if len(lines) < 2:
+        raise ParameterError(f"{path.name}: no data rows after the header")
+    for i, ln in enumerate(lines[1:], start=2):
+        if len(ln.split(",")) != len(header):
+            raise ParameterError(
+                f"{path.name}: row {i} has {len(ln.split(','))} values, the header has "
+                f"{len(header)}"
+            )
+    try:
+        data = np.loadtxt(io.StringIO("\n".join(lines[1:])), delimiter=",", ndmin=2)
+    except ValueError as e:
+        raise ParameterError(f"{path.name}: not a numeric table ({e})") from None
+    if not np.all(np.isfinite(data)):
+        row = int(np.argwhere(~np.isfinite(data))[0, 0]) + 2
+        raise ParameterError(f"{path.name}: row {row} holds a NaN or infinite value")
+    return {h: data[:, j] for j, h in enumerate(header)}

@@ -1,0 +1,106 @@
+"""Design optimisation (pseudo-static model here; the dynamic model in test_design_dynamic)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import bcvt_jax as bcvt
+from bcvt_jax._cli import main
+from bcvt_jax._design import (
+    Constraints,
+    Target,
+    _Problem,
+    _residuals,
+    constraint_margins,
+    design,
+)
+from bcvt_jax._freeparams import free_set
+
+SEED = bcvt.Params()
+TORQUE = jnp.array([0.0, 1.0, 2.5, 4.0, 5.0, 7.0])
+KNOWN = SEED.replace(r2=0.032 * 1.2, k_spring=24.07 * 1.3)
+
+
+def _target(p, model="pseudostatic"):
+    rpm = jnp.full(TORQUE.shape, 60.0)
+    t = Target(rpm=rpm, brake_torque=TORQUE, speed_ratio=jnp.zeros_like(TORQUE))
+    from bcvt_jax._design import model_speed_ratio
+
+    return Target(rpm=rpm, brake_torque=TORQUE, speed_ratio=model_speed_ratio(p, t, model))
+
+
+def test_recovers_a_known_design_from_the_seed():
+    target = _target(KNOWN)
+    r = design(target, SEED, model="pseudostatic", progress=False)
+    assert r.feasible and r.rms_error < 0.02
+    assert all(v >= 0 for v in r.margins.values())
+    assert float(r.params.k_spring) == pytest.approx(float(KNOWN.k_spring), rel=1e-4)
+    np.testing.assert_allclose(r.achieved, target.speed_ratio, atol=1e-6)
+
+
+def test_an_impossible_target_names_the_binding_constraint():
+    rpm = jnp.full(TORQUE.shape, 60.0)
+    target = Target(rpm=rpm, brake_torque=TORQUE, speed_ratio=0.45 - 0.01 * TORQUE)
+    with pytest.raises(bcvt.FitError, match="cannot be met.*transmission angle") as e:
+        design(target, SEED, model="pseudostatic", progress=False)
+    assert all(v >= -1e-6 for v in e.value.result.margins.values())  # no violating design
+
+
+def test_seed_margins_and_a_violation():
+    target = _target(SEED)
+    m = constraint_margins(SEED, target, Constraints())
+    assert all(float(v) > 0 for v in m.values())
+    tight = constraint_margins(SEED, target, Constraints(beam_stress_max=300e6))
+    assert float(tight["beam bending stress"]) < 0  # 6 T / (b h^2) = 378 MPa at 7.09 N m
+    assert 6 * 7.09 / (0.0308 * 0.0019**2) == pytest.approx(
+        300e6 * (1 - float(tight["beam bending stress"])), rel=1e-9)
+
+
+def test_objective_gradient_matches_finite_differences():
+    target = _target(KNOWN)
+    fs = free_set(("r1", "r2", "r3", "r4", "k_spring"), SEED, Constraints().bounds())
+    pb = _Problem(fs=fs, start=SEED, target=target, y_start=fs.to_y(SEED),
+                  weight=jnp.asarray(1e4), scale=0.03, constraints=Constraints(),
+                  model="pseudostatic")
+
+    def loss(y):
+        return 0.5 * jnp.sum(_residuals(y, pb) ** 2)
+
+    y = fs.to_y(SEED) + 0.05
+    g = jax.grad(loss)(y)
+    for i in range(y.size):
+        e = jnp.zeros_like(y).at[i].set(1e-6)
+        fd = (loss(y + e) - loss(y - e)) / 2e-6
+        assert float(g[i]) == pytest.approx(float(fd), rel=1e-4)
+
+
+def test_cli_design_then_kinematics(tmp_path):
+    target = _target(KNOWN)
+    curve = tmp_path / "curve.csv"
+    np.savetxt(curve, np.column_stack([target.rpm, target.brake_torque, target.speed_ratio]),
+               delimiter=",", header="rpm,brake_torque,speed_ratio", comments="")
+    out = tmp_path / "design.toml"
+    assert main(["design", "--target", str(curve), "--model", "pseudostatic",
+                 "--out", str(out)]) == 0
+    p, tables = bcvt.read_parameter_file(out)
+    assert tables["design"]["rms_error_of_range"] < 0.02
+    assert (tmp_path / "design.png").exists()
+    assert main(["kinematics", "--params", str(out), "--out", str(tmp_path / "k.csv")]) == 0
+
+
+def test_cli_refuses_bad_input_without_writing(tmp_path, capsys):
+    curve = tmp_path / "curve.csv"
+    curve.write_text("rpm,brake_torque,speed_ratio\n60,0,0.45\n60,7,0.40\n")
+    out = tmp_path / "design.toml"
+    assert main(["design", "--target", str(curve), "--model", "pseudostatic",
+                 "--out", str(out), "--starts", "2"]) == 2
+    assert "cannot be met" in capsys.readouterr().err
+    assert not out.exists()
+    bad = tmp_path / "bad.csv"
+    bad.write_text("rpm,torque,speed_ratio\n60,0,0.05\n")
+    assert main(["design", "--target", str(bad), "--out", str(out)]) == 2
+    assert "missing column 'brake_torque'" in capsys.readouterr().err
+    assert main(["design", "--target", str(curve), "--free", "r2,k_sprng",
+                 "--out", str(out)]) == 2
+    assert "k_sprng" in capsys.readouterr().err
