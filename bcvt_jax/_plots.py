@@ -96,3 +96,52 @@ def design_figure(target, achieved, design: Params, reference: Params):
     ax1.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def fit_figure(data, model, *, max_logs: int = 6):
+    """Measured (dots) vs fitted (lines) output speed and output angle for each
+    log (the seed's figs. 80-81), and speed ratio measured vs predicted across
+    the logs (fig. 82). ``data`` is a LogData, ``model`` its model channels."""
+    tho, wo, _, ratio = (np.asarray(a) for a in model)
+    n = min(len(data.names), max_logs)
+    fig, axes = plt.subplots(n + 1, 2, figsize=(10, 2.2 * (n + 1)), squeeze=False)
+    x_label = "time in cycle [s]" if data.window == "steady" else "time [s]"
+    for i in range(n):
+        ts = np.asarray(data.ts[i])
+        title = f"{data.names[i]}: {float(data.rpm[i]):.0f} rpm, {float(data.brake_torque[i]):.2f} N m"
+        for ax, meas, sim, label in [
+            (axes[i, 0], data.omega_out[i], wo[i], "output speed [rad/s]"),
+            (axes[i, 1], np.degrees(data.theta_out[i]), np.degrees(tho[i]), "output angle [deg]"),
+        ]:
+            ax.plot(ts, np.asarray(meas), ".", ms=2, color="0.3", label="measured")
+            ax.plot(ts, sim, "-", color="C3", label="fitted model")
+            ax.set_ylabel(label, fontsize=8)
+            ax.set_title(title, fontsize=8)
+            ax.grid(alpha=0.3)
+        axes[i, 0].legend(fontsize=7)
+    for ax in axes[n - 1]:
+        ax.set_xlabel(x_label)
+    ax = axes[n, 0]
+    measured = np.asarray(data.speed_ratio)
+    rpm = np.asarray(data.rpm)
+    torque = np.asarray(data.brake_torque)
+    for j, t in enumerate(np.unique(np.round(torque, 1))):
+        sel = np.round(torque, 1) == t
+        order = np.argsort(rpm[sel])
+        ax.plot(rpm[sel][order], measured[sel][order], "o", color=f"C{j}", mfc="none",
+                label=f"measured {t:g} N m")
+        ax.plot(rpm[sel][order], ratio[sel][order], "-", color=f"C{j}")
+    ax.set_xlabel("input speed [rpm]")
+    ax.set_ylabel("speed ratio [-]")
+    ax.set_title("speed ratio: measured (circles), fitted model (lines)", fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6)
+    ax = axes[n, 1]
+    lim = [0, max(measured.max(), ratio.max()) * 1.1]
+    ax.plot(lim, lim, color="0.6", lw=1)
+    ax.plot(measured, ratio, "o", color="C0")
+    ax.set_xlabel("measured speed ratio")
+    ax.set_ylabel("predicted speed ratio")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
