@@ -9,6 +9,12 @@ import jax
 # through the solver need double precision.
 jax.config.update("jax_enable_x64", True)
 
+from ._design import Constraints as Constraints  # noqa: E402
+from ._design import DesignResult as DesignResult  # noqa: E402
+from ._design import Target as Target  # noqa: E402
+from ._design import constraint_margins as constraint_margins  # noqa: E402
+from ._design import design as design  # noqa: E402
+from ._design import read_target as read_target  # noqa: E402
 from ._errors import BcvtError as BcvtError  # noqa: E402
 from ._errors import FitError as FitError  # noqa: E402
 from ._errors import LinkageError as LinkageError  # noqa: E402
@@ -34,7 +40,9 @@ from ._params import params_from_dict as params_from_dict  # noqa: E402
 from ._params import read_parameter_file as read_parameter_file  # noqa: E402
 from ._params import save_params as save_params  # noqa: E402
 from ._params import validate as validate  # noqa: E402
+from ._plots import design_figure as design_figure  # noqa: E402
 from ._plots import draw_linkage as draw_linkage  # noqa: E402
+from ._plots import fit_figure as fit_figure  # noqa: E402
 from ._plots import kinematics_figure as kinematics_figure  # noqa: E402
 from ._plots import pseudostatic_figure as pseudostatic_figure  # noqa: E402
 from ._pseudostatic import engagement_crank_angle as engagement_crank_angle  # noqa: E402

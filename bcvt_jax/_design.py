@@ -212,7 +212,7 @@ def design(
     y_best = None
     for weight in (1e2, 1e4, 1e6):
         problem = _Problem(fs=fs, start=start, target=target, y_start=y_start,
-                           weight=jnp.asarray(weight), scale=scale, constraints=constraints,
+                           weight=jnp.asarray(weight), scale=jnp.asarray(scale), constraints=constraints,
                            model=model)
         res = least_squares(
             _residuals, y0, problem, max_steps=max_steps,
@@ -235,7 +235,7 @@ class _Problem(eqx.Module):
     target: Target
     y_start: jnp.ndarray
     weight: jnp.ndarray
-    scale: float = eqx.field(static=True)
+    scale: jnp.ndarray
     constraints: Constraints = eqx.field(static=True)
     model: str = eqx.field(static=True)
 

@@ -61,7 +61,7 @@ def test_objective_gradient_matches_finite_differences():
     target = _target(KNOWN)
     fs = free_set(("r1", "r2", "r3", "r4", "k_spring"), SEED, Constraints().bounds())
     pb = _Problem(fs=fs, start=SEED, target=target, y_start=fs.to_y(SEED),
-                  weight=jnp.asarray(1e4), scale=0.03, constraints=Constraints(),
+                  weight=jnp.asarray(1e4), scale=jnp.asarray(0.03), constraints=Constraints(),
                   model="pseudostatic")
 
     def loss(y):
