@@ -34,6 +34,15 @@ from ._params import params_from_dict as params_from_dict  # noqa: E402
 from ._params import read_parameter_file as read_parameter_file  # noqa: E402
 from ._params import save_params as save_params  # noqa: E402
 from ._params import validate as validate  # noqa: E402
+from ._dynamics import Drive as Drive  # noqa: E402
+from ._simulate import Orbit as Orbit  # noqa: E402
+from ._simulate import Simulation as Simulation  # noqa: E402
+from ._simulate import Trace as Trace  # noqa: E402
+from ._simulate import periodic_state as periodic_state  # noqa: E402
+from ._simulate import run_trace as run_trace  # noqa: E402
+from ._simulate import simulate as simulate  # noqa: E402
+from ._simulate import steady_speed_ratio as steady_speed_ratio  # noqa: E402
+from ._simulate import steady_trace as steady_trace  # noqa: E402
 
 try:
     __version__ = importlib.metadata.version("bcvt-jax")

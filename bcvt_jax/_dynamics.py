@@ -1,0 +1,166 @@
+"""Dynamic model of the Beale CVT (MODEL.md section 2): force laws and vector field.
+
+``n`` sprag units share one output shaft. Unit ``i`` is driven by its own crank
+throw at crank angle ``th2 + 2 pi i / n``; its clevis follows the rigid
+linkage, ``th4k = rocker_angle(p, th2_i)``, ``w4k = k24 * dth2/dt``, and its
+housing (angle ``ths``, speed ``ws``) hangs on the beam spring. The housing
+drives the output (angle ``tho``, speed ``wo``) through a smoothed one-way
+clutch; a grounded one-way clutch stops the output turning backwards; a disc
+brake and the bearings load it.
+
+State vector (float64, length ``2 n + 2``): ``[ths_0..ths_{n-1}, ws_0..ws_{n-1},
+tho, wo]`` [rad, rad/s]. Time in s, torques in N m.
+
+Smoothed clutch (Leamy and Wasfy 2002): ``T = kappa * ramp(slip)``, with
+``ramp(x) = eps log(1 + exp(x / eps))``, a soft ``max(0, x)`` of corner width
+``eps`` [rad/s]. Choice of defaults (``_params.py``): ``kappa_sprag =
+kappa_ground = 1e4 N m s/rad`` makes the slip while engaged ``T / kappa`` at
+most 0.7 mrad/s at the rig's 7 N m, which loses well under 0.1 % of the output
+advance per throw, while the stiffness ``kappa / J_eff ~ 1e7 /s`` costs an
+L-stable implicit solver (Kvaerno5 with full Newton) nothing extra;
+``sprag_eps = 1e-6 rad/s`` keeps the corner torque ``kappa * eps = 0.01 N m``
+far below the bearing drag (0.09 N m), so an overrunning clutch drags
+nothing and engagement is sharp; ``w_reg = 1e-4 rad/s`` (brake and bearing
+``tanh``) lets a braked output creep only ~1e-5 rad per throw. The defaults
+agree with the ideal clutch within 0.3 % in speed ratio (tests).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from ._kinematics import fourbar
+from ._params import Params
+
+
+class Drive(eqx.Module):
+    """How the crank is driven: ``dth2/dt = w2 (1 + ripple cos(order w2 t))``.
+
+    Attributes:
+        w2: mean crank speed [rad/s].
+        ripple: relative amplitude of the crank-speed ripple [-] (0: constant
+            speed, the seed's assumption; the rig held +-3 %).
+        order: ripple cycles per crank revolution [-] (a whole number keeps
+            the motion periodic in one crank revolution).
+        phase: crank angle of unit 0 at t = 0 [rad].
+    """
+
+    w2: jnp.ndarray
+    ripple: jnp.ndarray
+    order: jnp.ndarray
+    phase: jnp.ndarray
+
+    def crank(self, t):
+        """Crank angle [rad] and speed [rad/s] of unit 0 at time ``t`` [s]."""
+        arg = self.order * self.w2 * t
+        th2 = self.phase + self.w2 * t + self.ripple / self.order * jnp.sin(arg)
+        return th2, self.w2 * (1.0 + self.ripple * jnp.cos(arg))
+
+
+def make_drive(rpm, ripple=0.0, order=1.0, phase=0.0) -> Drive:
+    """A :class:`Drive` at ``rpm`` [rev/min] (phase [rad])."""
+    f = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
+    return Drive(f(rpm) * (2 * jnp.pi / 60.0), f(ripple), f(order), f(phase))
+
+
+def unit_phases(n_units: int):
+    """Crank phase offsets of the sprag units [rad], ``2 pi i / n``."""
+    return 2 * jnp.pi * jnp.arange(n_units) / n_units
+
+
+def ramp(x, eps):
+    """Soft ``max(0, x)``: ``eps log(1 + exp(x / eps))`` [same unit as x]."""
+    return eps * jnp.logaddexp(0.0, x / eps)
+
+
+def clevis(p: Params, drive: Drive, t):
+    """Rigid clevis angle ``th4k`` [rad] and speed ``w4k`` [rad/s] of every unit, shape (n,).
+
+    Also returns the :class:`~bcvt_jax.FourBar` of the units at time ``t``.
+    """
+    th2, dth2 = drive.crank(t)
+    fb = fourbar(p, th2 + unit_phases(p.n_units))
+    return fb.th4, fb.k24 * dth2, fb
+
+
+def spring_torque(p: Params, deflection, rate):
+    """Torque of the beam spring on the housing [N m]: linear ``k_spring`` or
+    the tabulated curve (odd in deflection, linear beyond its last point),
+    plus viscous damping ``c_spring * rate``."""
+    if p.spring_deflection is None:
+        elastic = p.k_spring * deflection
+    else:
+        d, tq = p.spring_deflection, p.spring_torque
+        a = jnp.abs(deflection)
+        slope = (tq[-1] - tq[-2]) / (d[-1] - d[-2])
+        inside = jnp.interp(a, d, tq)
+        elastic = jnp.sign(deflection) * jnp.where(a > d[-1], tq[-1] + slope * (a - d[-1]), inside)
+    return elastic + p.c_spring * rate
+
+
+def bearing_drag(p: Params, wo):
+    """Output-bearing drag [N m], the seed's table: ``bearing_tau0`` at rest,
+    linear to ``bearing_tau_sat`` at ``bearing_w_sat``, flat above; signed
+    with a ``tanh(wo / w_reg)`` regularisation."""
+    frac = jnp.minimum(jnp.abs(wo) / p.bearing_w_sat, 1.0)
+    tau = p.bearing_tau0 + (p.bearing_tau_sat - p.bearing_tau0) * frac
+    return tau * jnp.tanh(wo / p.w_reg)
+
+
+def brake_load(p: Params, wo):
+    """Coulomb brake torque [N m], ``brake_torque * tanh(wo / w_reg)``."""
+    return p.brake_torque * jnp.tanh(wo / p.w_reg)
+
+
+class Torques(eqx.Module):
+    """Torques at one instant [N m]; per-unit fields have shape (n,).
+
+    Attributes:
+        spring: spring torque on each housing (= torque the clevis delivers).
+        clutch: sprag clutch torque from each housing to the output.
+        ground: grounded one-way clutch torque on the output.
+        brake, bearing: brake and bearing drag on the output (resisting).
+    """
+
+    spring: jnp.ndarray
+    clutch: jnp.ndarray
+    ground: jnp.ndarray
+    brake: jnp.ndarray
+    bearing: jnp.ndarray
+
+
+def split_state(p: Params, y):
+    """``(ths, ws, tho, wo)`` from a state vector (leading axis last)."""
+    n = p.n_units
+    return y[..., :n], y[..., n : 2 * n], y[..., 2 * n], y[..., 2 * n + 1]
+
+
+def torques(p: Params, drive: Drive, t, y) -> Torques:
+    """All torques of the model at time ``t`` and state ``y``."""
+    ths, ws, _, wo = split_state(p, y)
+    th4k, w4k, _ = clevis(p, drive, t)
+    return Torques(
+        spring=spring_torque(p, th4k - ths, w4k - ws),
+        clutch=p.kappa_sprag * ramp(ws - wo, p.sprag_eps),
+        ground=p.kappa_ground * ramp(-wo, p.sprag_eps),
+        brake=brake_load(p, wo),
+        bearing=bearing_drag(p, wo),
+    )
+
+
+def vector_field(t, y, args):
+    """dy/dt of the state vector; ``args = (params, drive)`` (diffrax signature)."""
+    p, drive = args
+    _, ws, _, wo = split_state(p, y)
+    tq = torques(p, drive, t, y)
+    dws = (tq.spring - tq.clutch) / p.J_sprag
+    dwo = (jnp.sum(tq.clutch) - tq.brake - tq.bearing + tq.ground) / p.J_out
+    return jnp.concatenate([ws, dws, wo[None], dwo[None]])
+
+
+def rest_state(p: Params, drive: Drive):
+    """The default initial state: housings at rest on unloaded springs, output at rest."""
+    th4k, _, _ = clevis(p, drive, jnp.asarray(0.0))
+    z = jnp.zeros(p.n_units)
+    return jnp.concatenate([th4k, z, jnp.zeros(2)])
