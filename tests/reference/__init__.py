@@ -1,0 +1,1 @@
+"""Independent references for the tests (numpy/scipy only, no code shared with bcvt_jax)."""

@@ -1,0 +1,381 @@
+"""Event-driven hard-switching reference of the Beale CVT (MODEL.md section 2, ideal limit).
+
+Written for the tests, independently of the JAX model: numpy and scipy only, its
+own closed-form four-bar, ideal clutches instead of smoothed ones.
+
+Model. The crank turns at a constant speed ``w2``; unit ``i`` sits at crank angle
+``th2_i(t) = w2 t + 2 pi i / n_units`` and its clevis follows the rigid linkage,
+``th4k_i(t)`` (assembly with the clevis B above the x-axis). Each sprag housing
+``(ths_i, ws_i)`` [rad, rad/s] hangs on its beam spring,
+``T_spring_i = k_spring (th4k_i - ths_i) + c_spring (w4k_i - ws_i)`` [N m]; the
+output shaft is ``(tho, wo)``. The modes are
+
+* unit LOCKED: ``ws_i = wo``, same acceleration; its clutch torque
+  ``T_spring_i - J_sprag dwo/dt`` must stay >= 0 (it releases when it would go
+  negative);
+* unit FREE: clutch torque 0, ``J_sprag dws_i/dt = T_spring_i``; it engages when
+  ``ws_i`` reaches ``wo`` from below;
+* output MOVING: ``(J_out + n_locked J_sprag) dwo/dt = sum_locked T_spring
+  - brake_torque - tau(wo)``, bearing drag ``tau`` = ``bearing_tau0`` at rest,
+  linear to ``bearing_tau_sat`` at ``bearing_w_sat``, flat above; it stops when
+  ``wo`` falls to 0 (the grounded one-way clutch never lets it turn backwards);
+* output STUCK: ``wo = 0``, held by the brake's static friction and the bearing
+  (capacity ``brake_torque + bearing_tau0``) or the grounded clutch; it breaks
+  away when the locked springs' torque exceeds that capacity.
+
+Each mode is integrated with ``scipy.integrate.solve_ivp`` (DOP853) up to the
+first mode switch, found as a terminal event and restarted exactly there; after
+each switch the next mode is chosen as the one whose clutch torques and relative
+accelerations are consistent (enumerated: at most 2**n_units * 2 candidates), so
+zero-length modes (an output stuck while a locked spring winds up, a release at
+the instant of a stop) are handled without chattering. The velocities are
+continuous through every switch (engagement at equal speeds, no impacts), so no
+energy is lost in the clutches: the energy balance of :meth:`HardResult.energy`
+closes to the integration tolerance.
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+import itertools
+import math
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+_TOL_TORQUE = 1e-9  # N m: slack in the mode-consistency checks at a switch
+_TOL_SPEED = 1e-12  # rad/s: speeds this close count as equal at a switch
+_MAX_ZERO_LENGTH = 50  # consecutive zero-length modes before giving up
+
+
+@dataclasses.dataclass(frozen=True)
+class Mode:
+    """Which units are locked to the output, and whether the output is stuck."""
+
+    locked: tuple[bool, ...]
+    stuck: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class Switch:
+    """One mode switch: time [s], kind, unit (-1 for the output), crank angle [deg].
+
+    Kinds: ``engage``/``release`` (a unit's sprag clutch), ``stop`` (output held
+    at rest), ``breakaway`` (output starts to turn). ``crank_deg`` is the unit's
+    own crank angle in [0, 360) (unit 0's for output switches).
+    """
+
+    t: float
+    kind: str
+    unit: int
+    crank_deg: float
+
+
+@dataclasses.dataclass(frozen=True)
+class EnergyBalance:
+    """Energy flows over a time window [J].
+
+    ``crank_work`` is what the rigid clevises put into the springs; it equals
+    the dissipation in brake, bearing and spring damping plus the change in
+    stored energy (spring potential + kinetic energy of housings and output).
+    """
+
+    crank_work: float
+    brake: float
+    bearing: float
+    damping: float
+    stored_change: float
+
+    @property
+    def residual(self) -> float:
+        return self.crank_work - (self.brake + self.bearing + self.damping + self.stored_change)
+
+    @property
+    def relative_residual(self) -> float:
+        return self.residual / max(abs(self.crank_work), 1e-300)
+
+
+class _Model:
+    """Parameters and the mode-wise equations; state
+    ``y = [ths (n), ws (n), tho, wo, crank_work, brake, bearing, damping]``."""
+
+    def __init__(self, params: dict, rpm: float, brake_torque: float, n_units: int):
+        f = {k: float(params[k]) for k in (
+            "r1", "r2", "r3", "r4", "J_sprag", "J_out", "k_spring", "c_spring",
+            "bearing_tau0", "bearing_tau_sat", "bearing_w_sat")}
+        self.r1, self.r2, self.r3, self.r4 = f["r1"], f["r2"], f["r3"], f["r4"]
+        self.J_s, self.J_o = f["J_sprag"], f["J_out"]
+        self.k, self.c = f["k_spring"], f["c_spring"]
+        self.tau0, self.tau_sat, self.w_sat = (
+            f["bearing_tau0"], f["bearing_tau_sat"], f["bearing_w_sat"])
+        self.brake = float(brake_torque)
+        self.n = int(n_units)
+        self.w2 = float(rpm) * 2.0 * math.pi / 60.0
+        self.phase = 2.0 * math.pi * np.arange(self.n) / self.n
+        self.capacity = self.brake + self.tau0  # static holding torque of the output
+
+    # --- kinematics (circle intersection, velocity by projection on the coupler) ---
+    def clevis(self, t: float):
+        """Rigid rocker angle th4k [rad] and speed w4k [rad/s] of every unit."""
+        th2 = self.w2 * t + self.phase
+        ax, ay = self.r2 * np.cos(th2), self.r2 * np.sin(th2)
+        dx, dy = self.r1 - ax, -ay
+        d = np.sqrt(dx * dx + dy * dy)
+        ux, uy = dx / d, dy / d
+        along = (self.r3**2 - self.r4**2 + d * d) / (2.0 * d)  # from A toward O4
+        h = np.sqrt(self.r3**2 - along * along)
+        bx = ax + along * ux - h * uy  # the intersection left of A -> O4: B above the axis
+        by = ay + along * uy + h * ux
+        th4 = np.arctan2(by, bx - self.r1)
+        # v_B = v_A + w3 x AB with v_B = w4 x O4B; project on AB to drop w3.
+        abx, aby = bx - ax, by - ay
+        w4 = self.w2 * (-ay * abx + ax * aby) / (-by * abx + (bx - self.r1) * aby)
+        return th4, w4
+
+    def tau(self, w: float) -> float:
+        """Bearing drag magnitude [N m] at speed ``w``."""
+        return self.tau0 + (self.tau_sat - self.tau0) * min(abs(w) / self.w_sat, 1.0)
+
+    # --- mode equations ---
+    def forces(self, t, y, mode: Mode):
+        """Spring torques, clevis state, output acceleration and clutch torques."""
+        n = self.n
+        th4, w4 = self.clevis(t)
+        T = self.k * (th4 - y[:n]) + self.c * (w4 - y[n:2 * n])
+        L = np.asarray(mode.locked)
+        if mode.stuck:
+            a = 0.0
+        else:
+            a = (T[L].sum() - self.brake - self.tau(y[2 * n + 1])) / (
+                self.J_o + L.sum() * self.J_s)
+        Tc = np.where(L, T - self.J_s * a, 0.0)
+        return T, th4, w4, a, Tc
+
+    def rhs(self, t, y, mode: Mode):
+        n = self.n
+        T, _, w4, a, _ = self.forces(t, y, mode)
+        ws, wo = y[n:2 * n], y[2 * n + 1]
+        dy = np.empty_like(y)
+        dy[:n] = ws
+        dy[n:2 * n] = np.where(np.asarray(mode.locked), a, T / self.J_s)
+        dy[2 * n] = wo
+        dy[2 * n + 1] = a
+        dy[2 * n + 2] = np.dot(T, w4)
+        dy[2 * n + 3] = self.brake * wo
+        dy[2 * n + 4] = self.tau(wo) * wo
+        dy[2 * n + 5] = self.c * np.dot(w4 - ws, w4 - ws)
+        return dy
+
+    def stored(self, t, y) -> float:
+        """Spring potential plus kinetic energy [J]."""
+        n = self.n
+        th4, _ = self.clevis(t)
+        return float(0.5 * self.k * np.sum((th4 - y[:n]) ** 2)
+                     + 0.5 * self.J_s * np.sum(y[n:2 * n] ** 2)
+                     + 0.5 * self.J_o * y[2 * n + 1] ** 2)
+
+    def events(self, mode: Mode, t, y):
+        """Terminal event functions of a mode started at ``(t, y)``, and their meaning."""
+        n = self.n
+        evs, kinds = [], []
+
+        def add(fun, direction, kind):
+            fun.terminal, fun.direction = True, direction
+            evs.append(fun)
+            kinds.append(kind)
+
+        for i in range(n):
+            if mode.locked[i]:
+                add(lambda t, y, i=i: self.forces(t, y, mode)[4][i], -1, ("release", i))
+            else:
+                add(lambda t, y, i=i: y[n + i] - y[2 * n + 1], 1, ("engage", i))
+        if mode.stuck:
+            if any(mode.locked):
+                L = np.asarray(mode.locked)
+                add(lambda t, y: self.forces(t, y, mode)[0][L].sum() - self.capacity, 1,
+                    ("breakaway", -1))
+        else:
+            add(lambda t, y: y[2 * n + 1], -1, ("stop", -1))
+            # the corner of the bearing law: the next crossing is back across it
+            above = y[2 * n + 1] - self.w_sat
+            if abs(above) < 1e-9 * self.w_sat:  # started on it
+                above = self.forces(t, y, mode)[3]  # about to be on this side
+            add(lambda t, y: y[2 * n + 1] - self.w_sat, -1 if above > 0 else 1, ("kink", -1))
+        return evs, kinds
+
+    def consistent(self, t, y, mode: Mode, candidates) -> bool:
+        """Clutch torques >= 0, free candidates not overtaking, output law obeyed."""
+        T, _, _, a, Tc = self.forces(t, y, mode)
+        for i in candidates:
+            if mode.locked[i] and Tc[i] < -_TOL_TORQUE:
+                return False
+            if not mode.locked[i] and T[i] - self.J_s * a > _TOL_TORQUE:
+                return False
+        if mode.stuck:
+            return T[np.asarray(mode.locked)].sum() - self.capacity <= _TOL_TORQUE
+        return y[2 * self.n + 1] > 0.0 or a * self.J_o >= -_TOL_TORQUE
+
+    def settle(self, t, y, hint: Mode) -> tuple[Mode, np.ndarray]:
+        """Snap speeds that meet at a switch and choose the consistent next mode.
+
+        Among consistent modes the one closest to ``hint`` (the mode the event
+        asked for) wins; ties only arise where the choice does not change the
+        accelerations.
+        """
+        n = self.n
+        y = y.copy()
+        if y[2 * n + 1] <= _TOL_SPEED:
+            y[2 * n + 1] = 0.0
+        wo = y[2 * n + 1]
+        candidates = [i for i in range(n) if y[n + i] >= wo - _TOL_SPEED]
+        y[[n + i for i in candidates]] = wo
+        options = []
+        for sub in itertools.product((False, True), repeat=len(candidates)):
+            locked = [False] * n
+            for i, s in zip(candidates, sub):
+                locked[i] = s
+            for stuck in ((True, False) if wo == 0.0 else (False,)):
+                m = Mode(tuple(locked), stuck)
+                if self.consistent(t, y, m, candidates):
+                    options.append(m)
+        if not options:
+            raise RuntimeError(f"hard-switching reference: no consistent mode at t = {t:.9g} s")
+
+        def distance(m):
+            return sum(a != b for a, b in zip(m.locked, hint.locked)) + (m.stuck != hint.stuck)
+
+        return min(options, key=distance), y
+
+
+@dataclasses.dataclass
+class HardResult:
+    """Trajectory of the reference.
+
+    Attributes:
+        t: times [s], shape (m,).
+        ths, ws: housing angles [rad] and speeds [rad/s], shape (m, n_units).
+        tho, wo: output angle [rad] and speed [rad/s], shape (m,).
+        switches: mode switches in time order (:class:`Switch`).
+        rpm, n_units: the operating point.
+    """
+
+    t: np.ndarray
+    ths: np.ndarray
+    ws: np.ndarray
+    tho: np.ndarray
+    wo: np.ndarray
+    switches: list[Switch]
+    rpm: float
+    n_units: int
+    _model: _Model = dataclasses.field(repr=False)
+    _segments: list = dataclasses.field(repr=False)  # (t0, t1, dense output), t1 > t0
+
+    def state_at(self, t: float) -> np.ndarray:
+        """Full state vector at time ``t`` (dense output of the mode containing it)."""
+        starts = [s[0] for s in self._segments]
+        j = max(bisect.bisect_right(starts, t) - 1, 0)
+        return self._segments[j][2](min(max(t, self._segments[0][0]), self._segments[-1][1]))
+
+    def output_angle(self, t: float) -> float:
+        return float(self.state_at(t)[2 * self.n_units])
+
+    def crank_angle(self, t: float) -> float:
+        """Crank angle of unit 0 [rad], ``w2 t``."""
+        return self._model.w2 * t
+
+    @property
+    def period(self) -> float:
+        """One crank revolution [s]."""
+        return 60.0 / self.rpm
+
+    def speed_ratio(self, t0: float, t1: float) -> float:
+        """Output rotation over crank rotation between ``t0`` and ``t1``."""
+        return (self.output_angle(t1) - self.output_angle(t0)) / (
+            self.crank_angle(t1) - self.crank_angle(t0))
+
+    def cycle_speed_ratios(self) -> np.ndarray:
+        """Speed ratio of each whole crank revolution from t = 0."""
+        m = int(math.floor(self._segments[-1][1] / self.period + 1e-9))
+        tho = np.array([self.output_angle(k * self.period) for k in range(m + 1)])
+        return np.diff(tho) / (2.0 * math.pi)
+
+    def energy(self, t0: float, t1: float) -> EnergyBalance:
+        """Energy flows between ``t0`` and ``t1`` (see :class:`EnergyBalance`)."""
+        n = self.n_units
+        y0, y1 = self.state_at(t0), self.state_at(t1)
+        d = y1 - y0
+        return EnergyBalance(
+            crank_work=float(d[2 * n + 2]), brake=float(d[2 * n + 3]),
+            bearing=float(d[2 * n + 4]), damping=float(d[2 * n + 5]),
+            stored_change=self._model.stored(t1, y1) - self._model.stored(t0, y0))
+
+
+def simulate_hard(params: dict, rpm: float, brake_torque: float, t_end: float,
+                  n_units: int = 1, rtol: float = 1e-10, atol: float = 1e-12,
+                  t_save=None) -> HardResult:
+    """Run the ideal-clutch reference from rest (MODEL.md section 2) to ``t_end`` [s].
+
+    Args:
+        params: plain parameter values by canonical name (e.g.
+            ``bcvt_jax.Params().to_dict()``); ``brake_torque`` and ``n_units``
+            in it are ignored in favour of the arguments.
+        rpm: crank speed [rev/min]. brake_torque: brake sliding torque [N m].
+        n_units: sprag units at crank phases ``2 pi i / n_units``.
+        rtol, atol: DOP853 tolerances.
+        t_save: times [s] to report the state at; default: every solver step.
+    """
+    model = _Model(params, rpm, brake_torque, n_units)
+    n = model.n
+    y = np.zeros(2 * n + 6)
+    y[:n] = model.clevis(0.0)[0]
+    t = 0.0
+    mode, y = model.settle(t, y, Mode((False,) * n, True))
+    segments, switches, steps = [], [], []
+    zero_length = 0
+    while True:
+        evs, kinds = model.events(mode, t, y)
+        sol = solve_ivp(lambda s, x: model.rhs(s, x, mode), (t, t_end), y, method="DOP853",
+                        rtol=rtol, atol=atol, events=evs, dense_output=True)
+        if sol.status < 0:
+            raise RuntimeError(f"hard-switching reference: {sol.message} at t = {t:.9g} s")
+        t_new = float(sol.t[-1])
+        if t_new > t:
+            segments.append((t, t_new, sol.sol))
+            steps.append((sol.t, sol.y))
+            zero_length = 0
+        else:
+            zero_length += 1
+            if zero_length > _MAX_ZERO_LENGTH:
+                raise RuntimeError(f"hard-switching reference: chattering at t = {t:.9g} s")
+        t, y = t_new, sol.y[:, -1]
+        if sol.status == 0:
+            break
+        kind, unit = next(k for k, te in zip(kinds, sol.t_events) if len(te))
+        locked, stuck = list(mode.locked), mode.stuck
+        if kind in ("engage", "release"):
+            locked[unit] = kind == "engage"
+        elif kind in ("stop", "breakaway"):
+            stuck = kind == "stop"
+        new, y = model.settle(t, y, Mode(tuple(locked), stuck))
+        crank = [math.degrees(model.w2 * t + model.phase[i]) % 360.0 for i in range(n)]
+        for i in range(n):
+            if new.locked[i] != mode.locked[i]:
+                switches.append(Switch(t, "engage" if new.locked[i] else "release", i, crank[i]))
+        if new.stuck != mode.stuck:
+            switches.append(Switch(t, "stop" if new.stuck else "breakaway", -1, crank[0]))
+        mode = new
+
+    result = HardResult(t=np.empty(0), ths=np.empty((0, n)), ws=np.empty((0, n)),
+                        tho=np.empty(0), wo=np.empty(0), switches=switches, rpm=float(rpm),
+                        n_units=n, _model=model, _segments=segments)
+    if t_save is None:
+        ts = np.concatenate([s[0] for s in steps])
+        ys = np.concatenate([s[1] for s in steps], axis=1)
+    else:
+        ts = np.asarray(t_save, dtype=float)
+        ys = np.stack([result.state_at(s) for s in ts], axis=1) if ts.size else np.empty(
+            (2 * n + 6, 0))
+    result.t, result.ths, result.ws = ts, ys[:n].T, ys[n:2 * n].T
+    result.tho, result.wo = ys[2 * n], ys[2 * n + 1]
+    return result
