@@ -45,7 +45,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 _TOL_TORQUE = 1e-9  # N m: slack in the mode-consistency checks at a switch
-_TOL_SPEED = 1e-12  # rad/s: speeds this close count as equal at a switch
+_TOL_SPEED = 1e-9  # rad/s: speeds this close count as equal at a switch
 _MAX_ZERO_LENGTH = 50  # consecutive zero-length modes before giving up
 
 
@@ -219,16 +219,18 @@ class _Model:
     def settle(self, t, y, hint: Mode) -> tuple[Mode, np.ndarray]:
         """Snap speeds that meet at a switch and choose the consistent next mode.
 
-        Among consistent modes the one closest to ``hint`` (the mode the event
-        asked for) wins; ties only arise where the choice does not change the
-        accelerations.
+        Speeds the ``hint`` (the mode the event asked for) makes equal are
+        snapped exactly, others within ``_TOL_SPEED``. Among consistent modes
+        the one closest to ``hint`` wins; ties only arise where the choice does
+        not change the accelerations.
         """
         n = self.n
         y = y.copy()
-        if y[2 * n + 1] <= _TOL_SPEED:
+        if hint.stuck or y[2 * n + 1] <= _TOL_SPEED:
             y[2 * n + 1] = 0.0
         wo = y[2 * n + 1]
-        candidates = [i for i in range(n) if y[n + i] >= wo - _TOL_SPEED]
+        candidates = [i for i in range(n)
+                      if hint.locked[i] or y[n + i] >= wo - _TOL_SPEED]
         y[[n + i for i in candidates]] = wo
         options = []
         for sub in itertools.product((False, True), repeat=len(candidates)):
