@@ -1,0 +1,60 @@
+"""The scipy baseline (benchmarks/baseline_scipy.py) integrates the same vector
+field as the JAX model: its numpy right-hand side equals
+``bcvt_jax._dynamics.vector_field`` at random states."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bcvt_jax import Params
+
+_spec = importlib.util.spec_from_file_location(
+    "baseline_scipy", Path(__file__).parents[1] / "benchmarks" / "baseline_scipy.py")
+baseline = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(baseline)
+
+
+def _random_states(rng, p, n, count):
+    """Around the clevis, with speeds spanning both sides of every clutch corner."""
+    th4k = baseline.rest_state_np(p, n)[:n]
+    ths = th4k + rng.normal(0.0, 0.2, (count, n))
+    wo = np.concatenate([rng.normal(0.0, 5e-3, count // 2), rng.normal(3.0, 6.0, count - count // 2)])
+    ws = wo[:, None] + np.where(rng.random((count, n)) < 0.5, rng.normal(0.0, 3e-3, (count, n)),
+                                rng.normal(0.0, 10.0, (count, n)))
+    tho = rng.normal(0.0, 10.0, count)
+    return np.concatenate([ths, ws, tho[:, None], wo[:, None]], axis=1)
+
+
+@pytest.mark.parametrize("n_units, curve", [(1, False), (4, False), (1, True)])
+def test_numpy_rhs_equals_jax_vector_field(n_units, curve):
+    dynamics = pytest.importorskip("bcvt_jax._dynamics", reason="needs the JAX model (branch dyn)")
+    rng = np.random.default_rng(7 + n_units)
+    params = Params(n_units=n_units, brake_torque=3.3)
+    if curve:
+        params = params.replace(spring_deflection=[0.0, 0.1, 0.3], spring_torque=[0.0, 2.0, 9.0])
+    p = params.to_dict()
+    for rpm in (200.0, 575.0):
+        drive = dynamics.make_drive(rpm)
+        w2 = rpm * 2 * np.pi / 60
+        ys = _random_states(rng, p, n_units, 40)
+        ts = rng.uniform(0.0, 2.0, len(ys))
+        for t, y in zip(ts, ys):
+            want = np.asarray(dynamics.vector_field(t, y, (params, drive)))
+            got = baseline.rhs_numpy(t, y, p, w2, n_units)
+            np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-6)  # terms reach 1e7 rad/s^2
+    # and the same initial state
+    np.testing.assert_allclose(baseline.rest_state_np(p, n_units),
+                               np.asarray(dynamics.rest_state(params, dynamics.make_drive(300.0))),
+                               rtol=0, atol=1e-14)
+
+
+def test_baseline_grid_methods_agree():
+    p = Params().to_dict()
+    kw = dict(rpms=[450.0], torques=[0.0, 5.0], t_end=0.5, rtol=1e-8, atol=1e-10)
+    lsoda = baseline.baseline_grid(p, method="LSODA", **kw)
+    radau = baseline.baseline_grid(p, method="Radau", **kw)
+    assert lsoda.shape == (1, 2)
+    assert np.all(lsoda > 0.0) and lsoda[0, 1] < lsoda[0, 0]  # load lowers the ratio
+    np.testing.assert_allclose(lsoda, radau, rtol=1e-4)
