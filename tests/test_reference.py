@@ -111,6 +111,16 @@ def test_four_units_low_speed_follow_the_fastest():
     assert all((b - a) % 4 == 3 for a, b in zip(last, last[1:]))
 
 
+def test_two_engagements_at_200_rpm_only_in_the_transient():
+    # MODEL.md section 2: with the seed defaults a second engagement per cycle
+    # shows in the run-up only (found: cycles 0, 2 and 5 of 0 N m), one at steady state.
+    r = simulate_hard(P, 200, 0.0, 3.0)
+    cycle = [int(s.t // r.period) for s in r.switches if s.kind == "engage"]
+    per_cycle = np.bincount(cycle, minlength=10)[:10]
+    assert per_cycle[:6].max() == 2
+    assert np.all(per_cycle[6:] == 1)
+
+
 def test_model_md_after_three_seconds():
     # MODEL.md section 2: 0.045 (600 rpm, 7 N m) and 0.30 (350 rpm, 0 N m)
     # "after 3 s": reproduced as the mean over the second half of a 3 s run
