@@ -86,8 +86,11 @@ def simulate_np(params: dict, rpm: float, brake_torque: float, t_end: float,
     """One run from rest to ``t_end`` [s]; the ``solve_ivp`` result (dense output)."""
     p = dict(params, brake_torque=float(brake_torque))
     n = int(p.get("n_units", 1))
-    sol = solve_ivp(rhs_numpy, (0.0, float(t_end)), rest_state_np(p, n), method=method,
-                    rtol=rtol, atol=atol, args=(p, _rpm_to_w2(rpm), n), dense_output=True)
+    # Radau's finite-difference Jacobian overflows a harmless internal factor on
+    # the output-angle column (nothing depends on tho); keep that quiet.
+    with np.errstate(over="ignore"):
+        sol = solve_ivp(rhs_numpy, (0.0, float(t_end)), rest_state_np(p, n), method=method,
+                        rtol=rtol, atol=atol, args=(p, _rpm_to_w2(rpm), n), dense_output=True)
     if sol.status != 0:
         raise RuntimeError(f"solve_ivp ({method}) failed at {rpm:g} rpm, "
                            f"brake {brake_torque:g} N m: {sol.message}")

@@ -20,7 +20,8 @@ def _random_states(rng, p, n, count):
     """Around the clevis, with speeds spanning both sides of every clutch corner."""
     th4k = baseline.rest_state_np(p, n)[:n]
     ths = th4k + rng.normal(0.0, 0.2, (count, n))
-    wo = np.concatenate([rng.normal(0.0, 5e-3, count // 2), rng.normal(3.0, 6.0, count - count // 2)])
+    half = count // 2
+    wo = np.concatenate([rng.normal(0.0, 5e-3, half), rng.normal(3.0, 6.0, count - half)])
     ws = wo[:, None] + np.where(rng.random((count, n)) < 0.5, rng.normal(0.0, 3e-3, (count, n)),
                                 rng.normal(0.0, 10.0, (count, n)))
     tho = rng.normal(0.0, 10.0, count)
