@@ -11,22 +11,21 @@ import numpy as np
 import pytest
 
 from bcvt_jax import Params
-from tests.reference.hard_switching import _Model, simulate_hard
+from reference.hard_switching import rigid_clevis, simulate_hard
 
 P = Params().to_dict()
 
 
 def _pseudo_static(brake):
     """(swing - delta) / (2 pi), delta = (brake + bearing_tau0) / k_spring (MODEL.md section 3)."""
-    th4, _ = _Model(P, 60.0, 0.0, 1).clevis(np.linspace(0.0, 1.0, 20001))
+    th4, _ = rigid_clevis(P, 60.0, np.linspace(0.0, 1.0, 20001))
     swing = np.ptp(th4)
     return (swing - (brake + P["bearing_tau0"]) / P["k_spring"]) / (2.0 * math.pi)
 
 
 def test_kinematics_match_model_table():
-    m = _Model(P, 60.0, 0.0, 1)
     t = np.linspace(0.0, 1.0, 20001)  # one crank turn at 60 rpm
-    th4, w4 = m.clevis(t)
+    th4, w4 = rigid_clevis(P, 60.0, t)
     assert math.degrees(th4.min()) == pytest.approx(119.40, abs=0.005)
     assert math.degrees(th4.max()) == pytest.approx(140.39, abs=0.005)
     assert t[np.argmin(th4)] * 360.0 == pytest.approx(47.6, abs=0.05)
@@ -34,9 +33,9 @@ def test_kinematics_match_model_table():
     # rocker speed against a central difference, mean forward coefficient 0.0583
     h = 1e-6
     for s in (0.1, 0.37, 0.8):
-        fd = (m.clevis(s + h)[0] - m.clevis(s - h)[0]) / (2 * h)
-        assert m.clevis(s)[1] == pytest.approx(fd, rel=1e-7)
-    k24 = w4[:-1] / m.w2
+        fd = (rigid_clevis(P, 60.0, s + h)[0] - rigid_clevis(P, 60.0, s - h)[0]) / (2 * h)
+        assert rigid_clevis(P, 60.0, s)[1] == pytest.approx(fd, rel=1e-7)
+    k24 = w4[:-1] / (2.0 * math.pi)
     assert np.mean(np.maximum(k24, 0.0)) == pytest.approx(0.0583, abs=5e-5)
     assert _pseudo_static(0.0) == pytest.approx(0.05771, abs=5e-6)
     assert _pseudo_static(2.5) == pytest.approx(0.04118, abs=5e-6)
@@ -100,9 +99,9 @@ def test_four_units_low_speed_follow_the_fastest():
     # 0.16016 against 0.16010).
     rpm = 20.0
     r = simulate_hard(P, rpm, 0.0, 2 * 60.0 / rpm, n_units=4)
-    m = _Model(P, rpm, 0.0, 4)
     t = np.linspace(0.0, 60.0 / rpm, 8001)[:-1]
-    envelope = np.mean(np.maximum(m.clevis(t[:, None])[1].max(axis=1), 0.0)) / m.w2
+    w4 = rigid_clevis(P, rpm, t[:, None], n_units=4)[1]
+    envelope = np.mean(np.maximum(w4.max(axis=1), 0.0)) / (rpm * 2.0 * math.pi / 60.0)
     delta = P["bearing_tau0"] / P["k_spring"]
     expected = envelope - 4 * delta / (2.0 * math.pi)
     assert r.cycle_speed_ratios()[-1] == pytest.approx(expected, rel=2e-3)

@@ -313,6 +313,14 @@ class HardResult:
             stored_change=self._model.stored(t1, y1) - self._model.stored(t0, y0))
 
 
+def rigid_clevis(params: dict, rpm: float, t, n_units: int = 1):
+    """Rigid rocker angle th4k [rad] and speed w4k [rad/s] of each unit at times ``t`` [s].
+
+    ``t`` of shape (m, 1) gives arrays of shape (m, n_units).
+    """
+    return _Model(params, rpm, 0.0, n_units).clevis(np.asarray(t, dtype=float))
+
+
 def simulate_hard(params: dict, rpm: float, brake_torque: float, t_end: float,
                   n_units: int = 1, rtol: float = 1e-10, atol: float = 1e-12,
                   t_save=None) -> HardResult:
