@@ -27,8 +27,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import FitError, ParameterError
+from ._forward import steady_ratio
 from ._freeparams import FreeSet, free_set
-from ._kinematics import fourbar, rocker_extremes
+from ._kinematics import fourbar, is_crank_rocker, rocker_extremes
 from ._lsq import least_squares
 from ._params import Params
 from ._pseudostatic import pseudostatic_speed_ratio, torque_demand
@@ -36,6 +37,7 @@ from ._spring import beam_stress, spring_deflection
 from ._tables import read_csv_columns
 
 DEFAULT_FREE = ("r1", "r2", "r3", "r4", "k_spring")
+_FAILED = 10.0  # residual given to a target point whose solve failed (misfit of 10 ranges)
 LINKS = ("r1", "r2", "r3", "r4")
 
 
@@ -116,9 +118,14 @@ def model_speed_ratio(p: Params, target: Target, model: str = "dynamic"):
     if model == "pseudostatic":
         return pseudostatic_speed_ratio(p, target.brake_torque)
     if model == "dynamic":
-        from ._simulate import steady_speed_ratio
-
-        return steady_speed_ratio(p, target.rpm, target.brake_torque)
+        # Only a crank-rocker can be simulated: others get the seed's links and a NaN.
+        ok = is_crank_rocker(p)
+        seed = Params()
+        safe = eqx.tree_at(lambda q: [q.r1, q.r2, q.r3, q.r4], p,
+                           [jnp.where(ok, getattr(p, n), getattr(seed, n)) for n in LINKS])
+        ratio, failed = jax.vmap(lambda w, t: steady_ratio(safe, w, t))(target.rpm,
+                                                                       target.brake_torque)
+        return jnp.where(failed | ~ok, jnp.nan, ratio)
     raise ParameterError(f"unknown model {model!r} (use 'dynamic' or 'pseudostatic')")
 
 
@@ -244,6 +251,7 @@ def _residuals(y, pb: _Problem):
     tight = 1e-3  # aim slightly inside each constraint so the optimum holds it exactly
     p = pb.fs.to_params(pb.start, y)
     err = (model_speed_ratio(p, pb.target, pb.model) - pb.target.speed_ratio) / pb.scale
+    err = jnp.where(jnp.isfinite(err), err, _FAILED)  # a failed solve reads as a bad design
     g = jnp.stack(list(constraint_margins(p, pb.target, pb.constraints).values()))
     # A faint pull towards the start picks, among designs that meet the target
     # equally well, the one closest to the designer's starting point.

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import FitError
+from ._forward import trace
 from ._freeparams import FreeSet, free_set
 from ._lsq import least_squares
 from ._params import Params
@@ -35,6 +36,7 @@ from ._params import Params
 DEFAULT_FREE = ("bearing_tau0", "bearing_tau_sat", "c_spring")
 #: Channels compared per log; housing angle and output torque are optional.
 CHANNELS = ("omega_out", "theta_out", "theta4")
+_FAILED = 10.0  # residual given to samples of a log whose solve failed
 
 
 class LogData(eqx.Module):
@@ -121,12 +123,10 @@ def prepare_logs(logs: Sequence, *, window: str = "steady", n_points: int = 100)
 
 def model_channels(p: Params, data: LogData):
     """The model's (theta_out, omega_out, theta4, speed_ratio) for every log."""
-    from ._simulate import forward_trace
-
     def one(rpm, torque, ts):
-        tr = forward_trace(p, rpm, torque, ts, steady=data.window == "steady")
-        tho = tr.tho - (tr.tho[0] if data.window == "from-rest" else 0.0)
-        return tho, tr.wo, tr.ths[:, 0], tr.speed_ratio
+        tr, ratio, failed = trace(p, rpm, torque, ts, steady=data.window == "steady")
+        bad = jnp.where(failed, jnp.nan, 0.0)  # a failed solve poisons its residuals
+        return tr.tho + bad, tr.wo + bad, tr.ths[:, 0] + bad, ratio + bad
 
     return jax.vmap(one)(data.rpm, data.brake_torque, data.ts)
 
@@ -150,7 +150,7 @@ def _residuals(y, pb: _Problem):
     res = jnp.concatenate([x.ravel() / np.sqrt(n) for x in parts])
     if d.window == "steady":
         res = jnp.concatenate([res, (ratio - d.speed_ratio) / jnp.maximum(d.speed_ratio, 1e-3)])
-    return res
+    return jnp.where(jnp.isfinite(res), res, _FAILED)  # a failed solve reads as a bad fit
 
 
 class FitResult(eqx.Module):

@@ -152,3 +152,12 @@ def grashof_class(p: Params) -> str:
         "r3": "Grashof double-rocker",
         "r4": "Grashof rocker-crank",
     }[shortest]
+
+
+def is_crank_rocker(p: Params):
+    """True (as a JAX bool) where the links make a Grashof crank-rocker with the
+    crank r2 shortest; traceable counterpart of :func:`~bcvt_jax.check_linkage`."""
+    r1, r2, r3, r4 = p.r1, p.r2, p.r3, p.r4
+    shortest = (r2 < r1) & (r2 < r3) & (r2 < r4)
+    grashof = (r2 + r1 < r3 + r4) & (r2 + r3 < r1 + r4) & (r2 + r4 < r1 + r3)
+    return shortest & grashof
