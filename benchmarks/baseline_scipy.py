@@ -82,7 +82,7 @@ def rest_state_np(p: dict, n_units: int):
 
 
 def simulate_np(params: dict, rpm: float, brake_torque: float, t_end: float,
-                rtol: float = 1e-7, atol: float = 1e-8, method: str = "LSODA"):
+                rtol: float = 1e-7, atol: float = 1e-6, method: str = "LSODA"):
     """One run from rest to ``t_end`` [s]; the ``solve_ivp`` result (dense output)."""
     p = dict(params, brake_torque=float(brake_torque))
     n = int(p.get("n_units", 1))
@@ -106,11 +106,13 @@ def speed_ratio_np(sol, rpm: float, n_units: int, cycles: int = 1) -> float:
 
 
 def baseline_grid(params_dict: dict, rpms, torques, t_end: float, rtol: float = 1e-7,
-                  atol: float = 1e-8, method: str = "LSODA", cycles: int = 1,
+                  atol: float = 1e-6, method: str = "LSODA", cycles: int = 1,
                   progress: bool = False) -> np.ndarray:
     """Speed ratios, shape (len(rpms), len(torques)), after ``t_end`` [s] from rest.
 
-    Each ratio is measured over the last ``cycles`` whole crank cycles of the run.
+    Each ratio is measured over the last ``cycles`` whole crank cycles of the run
+    (``cycles=1``: ``bcvt_jax.simulate``'s ``window_speed_ratio``); the default
+    tolerances are the JAX model's.
     """
     n = int(params_dict.get("n_units", 1))
     out = np.empty((len(rpms), len(torques)))

@@ -17,13 +17,13 @@ _spec.loader.exec_module(baseline)
 
 
 def _random_states(rng, p, n, count):
-    """Around the clevis, with speeds spanning both sides of every clutch corner."""
-    th4k = baseline.rest_state_np(p, n)[:n]
-    ths = th4k + rng.normal(0.0, 0.2, (count, n))
-    half = count // 2
-    wo = np.concatenate([rng.normal(0.0, 5e-3, half), rng.normal(3.0, 6.0, count - half)])
-    ws = wo[:, None] + np.where(rng.random((count, n)) < 0.5, rng.normal(0.0, 3e-3, (count, n)),
-                                rng.normal(0.0, 10.0, (count, n)))
+    """Around the clevis, with speeds on and off every smoothed corner (clutch
+    ramps of width sprag_eps, brake/bearing tanh of width w_reg)."""
+    eps, reg = p["sprag_eps"], p["w_reg"]
+    ths = baseline.rest_state_np(p, n)[:n] + rng.normal(0.0, 0.2, (count, n))
+    wo = rng.choice([3 * eps, 3 * reg, 6.0], count) * rng.normal(0.0, 1.0, count)
+    wo[wo > 3 * reg] += 3.0
+    ws = wo[:, None] + rng.choice([3 * eps, 10.0], (count, n)) * rng.normal(0.0, 1.0, (count, n))
     tho = rng.normal(0.0, 10.0, count)
     return np.concatenate([ths, ws, tho[:, None], wo[:, None]], axis=1)
 
@@ -39,7 +39,7 @@ def test_numpy_rhs_equals_jax_vector_field(n_units, curve):
     for rpm in (200.0, 575.0):
         drive = dynamics.make_drive(rpm)
         w2 = rpm * 2 * np.pi / 60
-        ys = _random_states(rng, p, n_units, 40)
+        ys = _random_states(rng, p, n_units, 60)
         ts = rng.uniform(0.0, 2.0, len(ys))
         for t, y in zip(ts, ys):
             want = np.asarray(dynamics.vector_field(t, y, (params, drive)))
@@ -53,7 +53,7 @@ def test_numpy_rhs_equals_jax_vector_field(n_units, curve):
 
 def test_baseline_grid_methods_agree():
     p = Params().to_dict()
-    kw = dict(rpms=[450.0], torques=[0.0, 5.0], t_end=0.5, rtol=1e-8, atol=1e-10)
+    kw = dict(rpms=[450.0], torques=[0.0, 5.0], t_end=0.4, rtol=1e-8, atol=1e-10)
     lsoda = baseline.baseline_grid(p, method="LSODA", **kw)
     radau = baseline.baseline_grid(p, method="Radau", **kw)
     assert lsoda.shape == (1, 2)
