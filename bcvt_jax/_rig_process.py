@@ -1,0 +1,315 @@
+"""Processing rig logs into clean per-cycle traces (FORMATS.md, "Rig log, processed").
+
+:func:`process_traces` splits decoded samples (:class:`~bcvt_jax.RawTraces`)
+into whole crank cycles, resamples each to ``points_per_rev`` instants evenly
+spaced in time (the seed used 500), estimates speeds by local polynomial
+(Savitzky-Golay) differentiation, optionally low-passes force and torque by
+FFT at a multiple of the crank frequency (seed: 20x) and reads the operating
+point from the data. :func:`read_log` does all of it from a file, raw or
+processed; :func:`write_processed` writes the processed CSV.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ._errors import LogFormatError
+from ._params import Params, atomic_write
+from ._rig_read import RawTraces, RigCalibration, decode_raw, read_raw
+
+PROCESSED_COLUMNS = ("t", "theta2", "theta4", "theta_out", "link_force", "output_torque")
+# Optional columns written after the six of FORMATS.md.
+EXTRA_COLUMNS = ("omega2", "omega4", "omega_out", "cycle")
+UNITS = {"t": "s", "theta2": "deg", "theta4": "deg", "theta_out": "deg", "link_force": "N",
+         "output_torque": "N m", "omega2": "rad/s", "omega4": "rad/s", "omega_out": "rad/s",
+         "cycle": "-"}
+# The output "turns" where its speed exceeds this fraction of its peak speed.
+TURNING_FRACTION = 0.25
+
+
+@dataclasses.dataclass(frozen=True)
+class ProcessedLog:
+    """Clean traces of whole crank cycles and the operating point of one log.
+
+    Angles are model angles in radians here (the processed CSV holds degrees):
+    ``theta2`` is the crank angle, unwrapped, with cycle ``k`` starting where
+    ``theta2 = 2 pi m_k``; ``theta_out`` is zero at the first sample of the raw
+    record. Every array has shape ``(n_cycles * points_per_rev,)``; row
+    ``k * points_per_rev + j`` is instant ``j`` of cycle ``k`` (evenly spaced in
+    time over the cycle, its end not repeated).
+
+    Attributes:
+        t: time since the start of the raw record [s].
+        theta2, theta4, theta_out: crank, sprag-housing and output angles [rad].
+        link_force: connecting-link force F3 [N].
+        output_torque: output (brake) torque [N m].
+        omega2, omega4, omega_out: their speeds [rad/s].
+        rpm: operating point, mean crank speed [rev/min].
+        brake_torque: operating point, mean output torque while the output
+            turns [N m].
+        points_per_rev: instants per crank cycle.
+        warnings: faults worked around while reading, one line each.
+        source: the file it came from.
+    """
+
+    t: np.ndarray
+    theta2: np.ndarray
+    theta4: np.ndarray
+    theta_out: np.ndarray
+    link_force: np.ndarray
+    output_torque: np.ndarray
+    omega2: np.ndarray
+    omega4: np.ndarray
+    omega_out: np.ndarray
+    rpm: float
+    brake_torque: float
+    points_per_rev: int
+    warnings: tuple[str, ...] = ()
+    source: str = ""
+
+    @property
+    def n_cycles(self) -> int:
+        return len(self.t) // self.points_per_rev
+
+    @property
+    def speed_ratio(self) -> float:
+        """Output rotation / crank rotation over the whole cycles [-]."""
+        return float((self.theta_out[-1] - self.theta_out[0]) / (self.theta2[-1] - self.theta2[0]))
+
+    def cycle(self, name: str) -> np.ndarray:
+        """Array ``name`` reshaped to ``(n_cycles, points_per_rev)``."""
+        return np.asarray(getattr(self, name)).reshape(self.n_cycles, self.points_per_rev)
+
+
+# ---------------------------------------------------------------------------
+# Numerical tools
+
+
+def savgol_derivative(y: np.ndarray, window: int = 25, order: int = 3) -> np.ndarray:
+    """d y / d(index) by local least-squares polynomials (Savitzky-Golay).
+
+    ``window`` (odd) points, polynomial ``order``; the ends use the polynomial
+    fitted to the first / last ``window`` points.
+    """
+    y = np.asarray(y, dtype=float)
+    n = len(y)
+    if window % 2 == 0 or window <= order:
+        raise ValueError("savgol window must be odd and longer than the order")
+    if n < window:
+        raise LogFormatError(f"too few points ({n}) for a {window}-point speed estimate")
+    h = window // 2
+    x = np.arange(-h, h + 1, dtype=float)
+    vander = np.vander(x, order + 1, increasing=True)  # columns x^0 .. x^order
+    pinv = np.linalg.pinv(vander)  # rows: polynomial coefficients
+    out = np.empty(n)
+    # Centre: derivative at x = 0 is the linear coefficient.
+    out[h:n - h] = np.correlate(y, pinv[1], mode="valid")
+    # Ends: derivative of the fitted polynomial at the offset of each end point.
+    deriv = np.arange(1, order + 1) * 1.0
+    for block, xs, sl in ((y[:window], x[:h], slice(0, h)), (y[-window:], x[-h:], slice(n - h, n))):
+        coef = pinv @ block
+        out[sl] = np.polynomial.polynomial.polyval(xs, coef[1:] * deriv)
+    return out
+
+
+def fft_lowpass(y: np.ndarray, n_cycles: int, multiple: float) -> np.ndarray:
+    """Keep harmonics up to ``multiple`` times the cycle frequency of a series of
+    ``n_cycles`` whole cycles sampled evenly per cycle."""
+    spec = np.fft.rfft(y)
+    spec[int(np.floor(multiple * n_cycles)) + 1:] = 0.0
+    return np.fft.irfft(spec, n=len(y))
+
+
+def _window_mean(t: np.ndarray, y: np.ndarray, centres: np.ndarray, width: np.ndarray):
+    """Mean of samples ``y(t)`` over windows ``centres +- width/2`` (anti-alias)."""
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))])
+    lo = np.clip(centres - 0.5 * width, t[0], t[-1])
+    hi = np.clip(centres + 0.5 * width, t[0], t[-1])
+    return (np.interp(hi, t, cum) - np.interp(lo, t, cum)) / np.maximum(hi - lo, 1e-300)
+
+
+# ---------------------------------------------------------------------------
+# Processing
+
+
+def operating_point(omega2_mean_rpm: float, output_torque: np.ndarray,
+                    omega_out: np.ndarray, name: str = "rig log") -> tuple[float, float]:
+    """(rpm, brake torque [N m]): the brake torque is the mean output torque
+    where the output turns faster than ``TURNING_FRACTION`` of its peak speed."""
+    peak = float(np.max(omega_out))
+    if not peak > 0.0:
+        raise LogFormatError(
+            f"{name}: the output shaft never turns, so the brake torque cannot be read "
+            "from the log; give it explicitly (--brake-torque)"
+        )
+    turning = omega_out > TURNING_FRACTION * peak
+    return omega2_mean_rpm, float(np.mean(output_torque[turning]))
+
+
+def process_traces(tr: RawTraces, *, points_per_rev: int = 500, lowpass: float | None = 20.0,
+                   savgol_window: int = 25, savgol_order: int = 3, rpm: float | None = None,
+                   brake_torque: float | None = None, name: str = "rig log") -> ProcessedLog:
+    """Whole crank cycles of decoded traces, resampled and cleaned.
+
+    Args:
+        tr: decoded samples.
+        points_per_rev: instants per crank cycle.
+        lowpass: FFT low-pass of force and torque at this multiple of the crank
+            frequency; ``None`` or 0 keeps them unfiltered (window-averaged only).
+        savgol_window, savgol_order: the local polynomial of the speed estimates.
+        rpm, brake_torque: override the operating point read from the data.
+    """
+    if points_per_rev < 8:
+        raise LogFormatError(f"points per revolution must be at least 8, got {points_per_rev}")
+    two_pi = 2 * np.pi
+    m0 = int(np.ceil(tr.th2_edge[0] / two_pi))
+    m1 = int(np.floor(tr.th2_edge[-1] / two_pi))
+    if m1 - m0 < 1:
+        turns = (tr.th2_edge[-1] - tr.th2_edge[0]) / two_pi
+        raise LogFormatError(
+            f"{name}: no whole crank cycle in the log ({turns:.2f} turns recorded); "
+            "record at least two crank turns"
+        )
+    starts = np.interp(two_pi * np.arange(m0, m1 + 1), tr.th2_edge, tr.th2_edge_t)
+    j = np.arange(points_per_rev) / points_per_rev
+    period = np.diff(starts)
+    ts = (starts[:-1, None] + period[:, None] * j[None, :]).ravel()
+    width = np.repeat(period / points_per_rev, points_per_rev)
+    n_cycles = len(period)
+
+    theta2 = np.interp(ts, tr.th2_edge_t, tr.th2_edge)
+    theta4 = np.interp(ts, tr.t, tr.th4)
+    theta_out = np.interp(ts, tr.t, tr.tho)
+    force = _window_mean(tr.t, tr.link_force, ts, width)
+    torque = _window_mean(tr.t, tr.output_torque, ts, width)
+
+    dt = savgol_derivative(ts, savgol_window, savgol_order)
+    omega2, omega4, omega_out = (savgol_derivative(a, savgol_window, savgol_order) / dt
+                                 for a in (theta2, theta4, theta_out))
+    mean_rpm = 60.0 * n_cycles / (starts[-1] - starts[0])
+    op_rpm, op_torque = mean_rpm, brake_torque
+    if brake_torque is None:
+        op_rpm, op_torque = operating_point(mean_rpm, torque, omega_out, name)
+    if rpm is not None:
+        op_rpm = rpm
+    if lowpass:
+        force = fft_lowpass(force, n_cycles, lowpass)
+        torque = fft_lowpass(torque, n_cycles, lowpass)
+    return ProcessedLog(
+        t=ts, theta2=theta2, theta4=theta4, theta_out=theta_out, link_force=force,
+        output_torque=torque, omega2=omega2, omega4=omega4, omega_out=omega_out,
+        rpm=float(op_rpm), brake_torque=float(op_torque), points_per_rev=points_per_rev,
+        warnings=tr.warnings, source=name,
+    )
+
+
+# ---------------------------------------------------------------------------
+# Files
+
+
+def write_processed(path: str | os.PathLike, log: ProcessedLog) -> None:
+    """Write the processed CSV (degrees; the six FORMATS.md columns, then
+    omega2, omega4, omega_out [rad/s] and the cycle number), whole or not at all."""
+    cycle = np.repeat(np.arange(log.n_cycles), log.points_per_rev)
+    cols = np.column_stack([
+        log.t, np.rad2deg(log.theta2), np.rad2deg(log.theta4), np.rad2deg(log.theta_out),
+        log.link_force, log.output_torque, log.omega2, log.omega4, log.omega_out, cycle,
+    ])
+    buf = io.StringIO()
+    buf.write(",".join(PROCESSED_COLUMNS + EXTRA_COLUMNS) + "\n")
+    np.savetxt(buf, cols, delimiter=",",
+               fmt=["%.8f", "%.5f", "%.5f", "%.5f", "%.5g", "%.5g", "%.6g", "%.6g", "%.6g", "%d"])
+    atomic_write(path, buf.getvalue())
+
+
+def _read_processed(path: Path, *, points_per_rev: int | None, savgol_window: int,
+                    savgol_order: int, rpm, brake_torque) -> ProcessedLog:
+    name = path.name
+    text = path.read_text(errors="replace")
+    lines = text.splitlines()
+    header = [h.strip() for h in lines[0].split(",")]
+    missing = [c for c in PROCESSED_COLUMNS if c not in header]
+    if missing:
+        raise LogFormatError(f"{name}: processed log lacks column(s) {', '.join(missing)} "
+                             f"(header must start {','.join(PROCESSED_COLUMNS)})")
+    try:
+        data = np.loadtxt(io.StringIO("\n".join(lines[1:])), delimiter=",", ndmin=2)
+    except ValueError as e:
+        raise LogFormatError(f"{name}: unreadable processed row ({e})") from None
+    if data.shape[1] != len(header):
+        raise LogFormatError(f"{name}: rows have {data.shape[1]} values, header names "
+                             f"{len(header)} columns")
+    if not np.all(np.isfinite(data)):
+        row = int(np.flatnonzero(~np.all(np.isfinite(data), axis=1))[0]) + 2
+        raise LogFormatError(f"{name}: NaN or infinite value in line {row}")
+    col = {h: data[:, i] for i, h in enumerate(header)}
+    theta2 = np.deg2rad(col["theta2"])
+    if "cycle" in col:
+        counts = np.bincount(np.rint(col["cycle"] - col["cycle"].min()).astype(int))
+    else:
+        k = np.floor(theta2 / (2 * np.pi) + 1e-9)
+        counts = np.bincount((k - k.min()).astype(int))
+    n = points_per_rev or int(counts[0])
+    if np.any(counts != n) or len(data) % n:
+        raise LogFormatError(f"{name}: processed log is not whole cycles of {n} rows each")
+    t = col["t"]
+    if np.any(np.diff(t) <= 0):
+        raise LogFormatError(f"{name}: time column does not increase")
+    dt = savgol_derivative(t, savgol_window, savgol_order)
+    angles = {k: np.deg2rad(col[k]) for k in ("theta2", "theta4", "theta_out")}
+    speeds = {}
+    for ang, om in (("theta2", "omega2"), ("theta4", "omega4"), ("theta_out", "omega_out")):
+        speeds[om] = col[om] if om in col else (
+            savgol_derivative(angles[ang], savgol_window, savgol_order) / dt)
+    n_cycles = len(t) // n
+    period_total = (t[-1] - t[0]) * n_cycles / (n_cycles - 1 / n)
+    mean_rpm = 60.0 * n_cycles / period_total
+    op_rpm, op_torque = mean_rpm, brake_torque
+    if brake_torque is None:
+        op_rpm, op_torque = operating_point(mean_rpm, col["output_torque"], speeds["omega_out"],
+                                            name)
+    if rpm is not None:
+        op_rpm = rpm
+    return ProcessedLog(
+        t=t, **angles, link_force=col["link_force"], output_torque=col["output_torque"],
+        **speeds, rpm=float(op_rpm), brake_torque=float(op_torque), points_per_rev=n,
+        source=name,
+    )
+
+
+def is_processed(path: str | os.PathLike) -> bool:
+    """True if the file starts with the processed-log header."""
+    with open(path, "rb") as f:
+        first = f.readline(4096).decode("latin-1").strip().replace(" ", "")
+    return first.startswith("t,theta2")
+
+
+def read_log(path: str | os.PathLike, *, rig: RigCalibration | None = None,
+             params: Params | None = None, points_per_rev: int = 500,
+             lowpass: float | None = 20.0, savgol_window: int = 25, savgol_order: int = 3,
+             rpm: float | None = None, brake_torque: float | None = None) -> ProcessedLog:
+    """Read a rig log, raw DAQ export or processed CSV, into a :class:`ProcessedLog`.
+
+    ``rig`` (calibration) and ``params`` (linkage, for zeroing a housing that
+    never passes its index) apply to raw logs. ``points_per_rev`` and
+    ``lowpass`` apply to raw logs; a processed log keeps its own rows.
+    Faults worked around are warned (:class:`RigLogWarning`) and listed in
+    ``.warnings``; others raise :class:`~bcvt_jax.LogFormatError`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise LogFormatError(f"rig log {str(path)!r} not found")
+    if is_processed(path):
+        return _read_processed(path, points_per_rev=None, savgol_window=savgol_window,
+                               savgol_order=savgol_order, rpm=rpm, brake_torque=brake_torque)
+    data, messages = read_raw(path)
+    tr = decode_raw(data, rig=rig, params=params, name=path.name)
+    tr = dataclasses.replace(tr, warnings=messages + tr.warnings)
+    return process_traces(tr, points_per_rev=points_per_rev, lowpass=lowpass,
+                          savgol_window=savgol_window, savgol_order=savgol_order, rpm=rpm,
+                          brake_torque=brake_torque, name=path.name)

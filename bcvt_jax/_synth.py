@@ -1,0 +1,168 @@
+"""Synthetic rig logs: model traces -> raw DAQ files with real sensor effects.
+
+:func:`raw_from_traces` turns true traces (:class:`Traces`: crank, housing and
+output angles, link force, output torque over time) into the 10 columns of
+the rig's DAQ export (FORMATS.md) with square-wave encoder channels at
+``cycles_per_rev``, index pulses, electrical noise on every channel and
+strain-gauge noise at a given signal-to-noise ratio (seed: torque 6.7 dB in
+the worst case, link force -6.3 dB). The encoder phases follow the
+conventions decoded by :mod:`bcvt_jax._rig_read`.
+
+Traces come from the dynamic model (:func:`model_traces`) or, for tests,
+from the rigid kinematics with an ideal clutch (:func:`rigid_traces`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import os
+
+import numpy as np
+
+from ._errors import ParameterError
+from ._kinematics import fourbar
+from ._params import Params, atomic_write
+from ._rig_read import COLUMN_NAMES, RigCalibration
+
+SEED_RATE = 111_000.0  # Hz, the seed's DAQ sample rate
+TORQUE_SNR_DB = 6.7  # worst case of the seed's torque measurements
+FORCE_SNR_DB = -6.3  # the seed's link force (fig. 77)
+# Signal sizes below which the noise stays that of the seed's worst case: the
+# noise level was the same at every speed and load, so it is set by these
+# reference signals (std of 2.5 N m on half a cycle; a ~30 N link force swing).
+REF_TORQUE_STD = 1.25  # N m
+REF_FORCE_STD = 15.0  # N
+ENCODER_NOISE = 0.05  # V rms on the +-5 V encoder channels
+
+
+@dataclasses.dataclass(frozen=True)
+class Traces:
+    """True signals at the DAQ sample times (SI units, model angles).
+
+    Attributes:
+        t: times [s], evenly spaced.
+        th2: crank angle [rad]; ths: sprag-housing angle [rad];
+        tho: output-shaft angle [rad].
+        link_force: connecting-link force F3 [N].
+        output_torque: output (brake) torque [N m].
+    """
+
+    t: np.ndarray
+    th2: np.ndarray
+    ths: np.ndarray
+    tho: np.ndarray
+    link_force: np.ndarray
+    output_torque: np.ndarray
+
+
+def link_force(p: Params, th2, spring_torque):
+    """Link force F3 = T_spring / (r4 sin(th3 - th4)) [N] (MODEL.md section 2)."""
+    fb = fourbar(p, th2)
+    return np.asarray(spring_torque / (p.r4 * np.sin(fb.th3 - fb.th4)))
+
+
+def crank_angle(rpm: float, t: np.ndarray, ripple: float = 0.0, phase: float = 0.0):
+    """Crank angle [rad] at speed ``rpm`` with a once-per-turn speed ripple of
+    relative amplitude ``ripple``: w2 = w (1 + ripple sin(w t))."""
+    w = rpm * 2 * np.pi / 60.0
+    return phase + w * t + ripple * (1.0 - np.cos(w * t))
+
+
+def rigid_traces(p: Params, rpm: float, *, duration: float, rate: float = SEED_RATE,
+                 ripple: float = 0.0) -> Traces:
+    """Traces of a rigid spring and an ideal clutch (pseudo-static, for tests).
+
+    The housing follows the rigid rocker, the output advances with every
+    forward stroke of it, and the brake torque ``p.brake_torque`` acts while
+    the output turns; the spring then carries it, giving the link force.
+    """
+    t = np.arange(int(round(duration * rate))) / rate
+    th2 = crank_angle(rpm, t, ripple)
+    fb = fourbar(p, th2)
+    ths = np.asarray(fb.th4)
+    step = np.maximum(np.diff(ths), 0.0)
+    tho = np.concatenate([[0.0], np.cumsum(step)])
+    turning = np.concatenate([step > 0, [step[-1] > 0]])
+    torque = np.where(turning, float(p.brake_torque), 0.0)
+    return Traces(t=t, th2=th2, ths=ths, tho=tho, link_force=link_force(p, th2, torque),
+                  output_torque=torque)
+
+
+def _square(x: np.ndarray) -> np.ndarray:
+    """+5 V for the first half of each encoder cycle (phase ``x`` in cycles), else -5 V."""
+    return np.where(np.mod(x, 1.0) < 0.5, 5.0, -5.0)
+
+
+def _noise_std(signal: np.ndarray, snr_db: float, ref_std: float) -> float:
+    return max(float(np.std(signal)), ref_std) * 10.0 ** (-snr_db / 20.0)
+
+
+def raw_from_traces(tr: Traces, *, rig: RigCalibration | None = None,
+                    encoder_noise: float = ENCODER_NOISE, torque_snr_db: float = TORQUE_SNR_DB,
+                    force_snr_db: float = FORCE_SNR_DB, glitches: int = 0,
+                    seed: int = 0) -> np.ndarray:
+    """The ``(n, 10)`` raw DAQ columns (FORMATS.md) that the rig would record.
+
+    Args:
+        tr: true traces at the sample times.
+        rig: calibration (index angles, bridge factors, encoder resolution).
+        encoder_noise: rms electrical noise on the encoder channels [V].
+        torque_snr_db, force_snr_db: strain-gauge signal-to-noise ratios [dB]
+            (signal std over noise std, with the seed's worst-case signals as
+            the floor: the noise level did not fall with the signal).
+        glitches: number of one-sample spikes flipping both output-encoder
+            channels (each makes two illegal quadrature transitions).
+        seed: random seed of the noise.
+    """
+    rig = RigCalibration() if rig is None else rig
+    rng = np.random.default_rng(seed)
+    n, cpr = len(tr.t), rig.cycles_per_rev
+    rate = (n - 1) / (tr.t[-1] - tr.t[0])
+    cyc = cpr / (2 * np.pi)  # encoder cycles per radian
+
+    x2 = (tr.th2 - np.deg2rad(rig.crank_index_angle)) * cyc + 0.25
+    xs = (tr.ths - np.deg2rad(rig.sprag_index_angle)) * cyc + 0.375
+    xo = tr.tho * cyc + rng.uniform(0.0, 1.0)
+    worst = max(np.max(np.abs(np.diff(x2))) * 2, np.max(np.abs(np.diff(xs))) * 4,
+                np.max(np.abs(np.diff(xo))) * 4)
+    if worst >= 1.0:
+        raise ParameterError(
+            f"sample rate {rate:.6g} Hz is too low for these speeds: an encoder moves "
+            f"{worst:.2f} counts per sample (must be under 1); raise the rate"
+        )
+    noise = lambda: rng.normal(0.0, encoder_noise, n)  # noqa: E731
+    quarter_s = np.mod(np.floor(4.0 * xs), 4 * cpr)
+    index = np.where(quarter_s == 1, -5.0, 5.0)
+    counter = np.floor((tr.th2 - np.deg2rad(rig.crank_index_angle)) / (2 * np.pi))
+    counter -= counter[0]
+    out_a, out_b = _square(xo), _square(xo - 0.25)
+    if glitches:
+        at = rng.choice(np.arange(1, n - 1), size=glitches, replace=False)
+        out_a[at], out_b[at] = -out_a[at], -out_b[at]
+    force_v = tr.link_force / rig.link_force_per_volt
+    torque_v = tr.output_torque / rig.torque_per_volt
+    force_v = force_v + rng.normal(0.0, _noise_std(tr.link_force, force_snr_db, REF_FORCE_STD)
+                                   / abs(rig.link_force_per_volt), n)
+    torque_v = torque_v + rng.normal(
+        0.0, _noise_std(tr.output_torque, torque_snr_db, REF_TORQUE_STD)
+        / abs(rig.torque_per_volt), n)
+    return np.column_stack([
+        tr.t, _square(x2) + noise(), force_v, out_a + noise(), out_b + noise(),
+        _square(xs) + noise(), _square(xs - 0.25) + noise(), index + noise(), torque_v, counter,
+    ])
+
+
+def format_raw(data: np.ndarray, title: str = "BCVT rig DAQ export") -> str:
+    """Tab-delimited text as the DAQ software exports it, with its header lines."""
+    buf = io.StringIO()
+    buf.write(f"{title}\n")
+    buf.write("Channels:\t" + "\t".join(COLUMN_NAMES) + "\n")
+    np.savetxt(buf, data, delimiter="\t",
+               fmt=["%.7f", "%.2f", "%.6f", "%.2f", "%.2f", "%.2f", "%.2f", "%.2f", "%.6f", "%d"])
+    return buf.getvalue()
+
+
+def write_raw(path: str | os.PathLike, data: np.ndarray, title: str = "BCVT rig DAQ export"):
+    """Write a raw DAQ file whole or not at all."""
+    atomic_write(path, format_raw(data, title))
