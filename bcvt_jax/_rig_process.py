@@ -313,3 +313,39 @@ def read_log(path: str | os.PathLike, *, rig: RigCalibration | None = None,
     return process_traces(tr, points_per_rev=points_per_rev, lowpass=lowpass,
                           savgol_window=savgol_window, savgol_order=savgol_order, rpm=rpm,
                           brake_torque=brake_torque, name=path.name)
+
+
+def plot_cycles(log: ProcessedLog, title: str | None = None):
+    """Figure of the cycles over crank angle (like the seed's figs. 73 and 76):
+    housing and output angles, speeds, link force and output torque."""
+    import matplotlib.pyplot as plt
+
+    x = np.rad2deg(log.cycle("theta2"))
+    x = x - 360.0 * np.floor(x[:, :1] / 360.0 + 1e-9)
+    out = np.rad2deg(log.cycle("theta_out"))
+    panels = [
+        ("housing angle θ4 [deg]", [("θ4", np.rad2deg(log.cycle("theta4")))]),
+        ("output advance [deg]", [("θout − θout(cycle start)", out - out[:, :1])]),
+        ("speed [rad/s]", [("ω2 crank", log.cycle("omega2")), ("ω4 housing", log.cycle("omega4")),
+                           ("ωout output", log.cycle("omega_out"))]),
+        ("link force F3 [N]", [("F3", log.cycle("link_force"))]),
+        ("output torque [N m]", [("T out", log.cycle("output_torque"))]),
+    ]
+    fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(7.5, 10))
+    for ax, (label, series) in zip(axes, panels):
+        for i, (name, y) in enumerate(series):
+            colour = f"C{i}"
+            for k in range(log.n_cycles):
+                ax.plot(x[k], y[k], color=colour, lw=1, alpha=0.8,
+                        label=name if k == 0 else None)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        if len(series) > 1:
+            ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("crank angle θ2 within the cycle [deg]")
+    axes[-1].set_xlim(0, 360)
+    axes[0].set_title(title or (
+        f"{log.source}: {log.n_cycles} cycles, {log.rpm:.1f} rpm, brake {log.brake_torque:.2f} N m, "
+        f"speed ratio {log.speed_ratio:.4f}"), fontsize=9)
+    fig.tight_layout()
+    return fig

@@ -34,6 +34,7 @@ FORCE_SNR_DB = -6.3  # the seed's link force (fig. 77)
 REF_TORQUE_STD = 1.25  # N m
 REF_FORCE_STD = 15.0  # N
 ENCODER_NOISE = 0.05  # V rms on the +-5 V encoder channels
+LEAD = 0.05  # turns recorded before the first and after the last whole cycle
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,15 +71,16 @@ def crank_angle(rpm: float, t: np.ndarray, ripple: float = 0.0, phase: float = 0
 
 
 def rigid_traces(p: Params, rpm: float, *, duration: float, rate: float = SEED_RATE,
-                 ripple: float = 0.0) -> Traces:
+                 ripple: float = 0.0, phase: float = 0.0) -> Traces:
     """Traces of a rigid spring and an ideal clutch (pseudo-static, for tests).
 
     The housing follows the rigid rocker, the output advances with every
     forward stroke of it, and the brake torque ``p.brake_torque`` acts while
     the output turns; the spring then carries it, giving the link force.
+    ``phase``: crank angle at t = 0 [rad].
     """
     t = np.arange(int(round(duration * rate))) / rate
-    th2 = crank_angle(rpm, t, ripple)
+    th2 = crank_angle(rpm, t, ripple, phase)
     fb = fourbar(p, th2)
     ths = np.asarray(fb.th4)
     step = np.maximum(np.diff(ths), 0.0)
@@ -138,7 +140,10 @@ def raw_from_traces(tr: Traces, *, rig: RigCalibration | None = None,
     counter -= counter[0]
     out_a, out_b = _square(xo), _square(xo - 0.25)
     if glitches:
-        at = rng.choice(np.arange(1, n - 1), size=glitches, replace=False)
+        # where the encoder rests for 3 samples: each glitch gives 2 illegal transitions
+        q = np.floor(4.0 * xo)
+        quiet = np.flatnonzero((q[1:-1] == q[:-2]) & (q[1:-1] == q[2:])) + 1
+        at = rng.choice(quiet, size=glitches, replace=False)
         out_a[at], out_b[at] = -out_a[at], -out_b[at]
     force_v = tr.link_force / rig.link_force_per_volt
     torque_v = tr.output_torque / rig.torque_per_volt
@@ -166,3 +171,18 @@ def format_raw(data: np.ndarray, title: str = "BCVT rig DAQ export") -> str:
 def write_raw(path: str | os.PathLike, data: np.ndarray, title: str = "BCVT rig DAQ export"):
     """Write a raw DAQ file whole or not at all."""
     atomic_write(path, format_raw(data, title))
+
+
+def make_traces(p: Params, rpm: float, *, cycles: int, rate: float = SEED_RATE,
+                ripple: float = 0.0, model: str = "rigid") -> Traces:
+    """Traces of ``cycles`` crank turns at ``rpm`` sampled at ``rate`` [Hz].
+
+    ``model``: ``"rigid"`` (:func:`rigid_traces`). The record starts
+    ``LEAD`` of a turn before crank angle 0 and ends as long after the last
+    cycle, so that all ``cycles`` are whole in the log.
+    """
+    duration = (cycles + 2 * LEAD) * 60.0 / rpm
+    if model == "rigid":
+        return rigid_traces(p, rpm, duration=duration, rate=rate, ripple=ripple,
+                            phase=-2 * np.pi * LEAD)
+    raise ParameterError(f"unknown model {model!r} (known: rigid)")
