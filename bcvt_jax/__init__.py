@@ -34,6 +34,23 @@ from ._params import params_from_dict as params_from_dict  # noqa: E402
 from ._params import read_parameter_file as read_parameter_file  # noqa: E402
 from ._params import save_params as save_params  # noqa: E402
 from ._params import validate as validate  # noqa: E402
+from ._rig_process import ProcessedLog as ProcessedLog  # noqa: E402
+from ._rig_process import plot_cycles as plot_cycles  # noqa: E402
+from ._rig_process import process_traces as process_traces  # noqa: E402
+from ._rig_process import read_log as read_log  # noqa: E402
+from ._rig_process import write_processed as write_processed  # noqa: E402
+from ._rig_read import RawTraces as RawTraces  # noqa: E402
+from ._rig_read import RigCalibration as RigCalibration  # noqa: E402
+from ._rig_read import RigLogWarning as RigLogWarning  # noqa: E402
+from ._rig_read import decode_raw as decode_raw  # noqa: E402
+from ._rig_read import load_rig as load_rig  # noqa: E402
+from ._rig_read import read_raw as read_raw  # noqa: E402
+from ._rig_read import rig_calibration as rig_calibration  # noqa: E402
+from ._synth import Traces as Traces  # noqa: E402
+from ._synth import make_traces as make_traces  # noqa: E402
+from ._synth import raw_from_traces as raw_from_traces  # noqa: E402
+from ._synth import rigid_traces as rigid_traces  # noqa: E402
+from ._synth import write_raw as write_raw  # noqa: E402
 
 try:
     __version__ = importlib.metadata.version("bcvt-jax")
