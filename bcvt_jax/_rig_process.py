@@ -345,7 +345,7 @@ def plot_cycles(log: ProcessedLog, title: str | None = None):
     axes[-1].set_xlabel("crank angle θ2 within the cycle [deg]")
     axes[-1].set_xlim(0, 360)
     axes[0].set_title(title or (
-        f"{log.source}: {log.n_cycles} cycles, {log.rpm:.1f} rpm, brake {log.brake_torque:.2f} N m, "
-        f"speed ratio {log.speed_ratio:.4f}"), fontsize=9)
+        f"{log.source}: {log.n_cycles} cycles, {log.rpm:.1f} rpm, "
+        f"brake {log.brake_torque:.2f} N m, speed ratio {log.speed_ratio:.4f}"), fontsize=9)
     fig.tight_layout()
     return fig

@@ -417,7 +417,9 @@ def decode_raw(data: np.ndarray, *, rig: RigCalibration | None = None,
     params = Params() if params is None else params
     data = np.asarray(data, dtype=float)
     if data.ndim != 2 or data.shape[1] != N_COLUMNS:
-        raise LogFormatError(f"{name}: expected {N_COLUMNS} columns, got shape {data.shape}")
+        got = data.shape[1] if data.ndim == 2 else data.ndim
+        raise LogFormatError(f"{name}: a raw rig log has {N_COLUMNS} columns "
+                             f"({', '.join(COLUMN_NAMES)}), got {got}")
     messages = list(warnings_so_far)
     t = data[:, 0]
     edge_t, edge_th2 = _crank_angle(t, data[:, 1], np.rint(data[:, 9]).astype(np.int64),

@@ -8,8 +8,9 @@ strain-gauge noise at a given signal-to-noise ratio (seed: torque 6.7 dB in
 the worst case, link force -6.3 dB). The encoder phases follow the
 conventions decoded by :mod:`bcvt_jax._rig_read`.
 
-Traces come from the dynamic model (:func:`model_traces`) or, for tests,
-from the rigid kinematics with an ideal clutch (:func:`rigid_traces`).
+Traces come from the dynamic model on its steady state (:func:`model_traces`)
+or, for tests, from the rigid kinematics with an ideal clutch
+(:func:`rigid_traces`).
 """
 
 from __future__ import annotations
@@ -65,9 +66,10 @@ def link_force(p: Params, th2, spring_torque):
 
 def crank_angle(rpm: float, t: np.ndarray, ripple: float = 0.0, phase: float = 0.0):
     """Crank angle [rad] at speed ``rpm`` with a once-per-turn speed ripple of
-    relative amplitude ``ripple``: w2 = w (1 + ripple sin(w t))."""
+    relative amplitude ``ripple``: w2 = w (1 + ripple cos(w t)), as the dynamic
+    model drives it."""
     w = rpm * 2 * np.pi / 60.0
-    return phase + w * t + ripple * (1.0 - np.cos(w * t))
+    return phase + w * t + ripple * np.sin(w * t)
 
 
 def rigid_traces(p: Params, rpm: float, *, duration: float, rate: float = SEED_RATE,
@@ -164,7 +166,7 @@ def format_raw(data: np.ndarray, title: str = "BCVT rig DAQ export") -> str:
     buf.write(f"{title}\n")
     buf.write("Channels:\t" + "\t".join(COLUMN_NAMES) + "\n")
     np.savetxt(buf, data, delimiter="\t",
-               fmt=["%.7f", "%.2f", "%.6f", "%.2f", "%.2f", "%.2f", "%.2f", "%.2f", "%.6f", "%d"])
+               fmt=["%.8f", "%.2f", "%.6f", "%.2f", "%.2f", "%.2f", "%.2f", "%.2f", "%.6f", "%d"])
     return buf.getvalue()
 
 
@@ -173,16 +175,42 @@ def write_raw(path: str | os.PathLike, data: np.ndarray, title: str = "BCVT rig 
     atomic_write(path, format_raw(data, title))
 
 
+def model_traces(p: Params, rpm: float, *, duration: float, rate: float = SEED_RATE,
+                 ripple: float = 0.0, phase: float = 0.0,
+                 model_points_per_rev: int = 2048) -> Traces:
+    """Traces of the dynamic model (:func:`~bcvt_jax.steady_trace`) on its periodic
+    steady state, sprag unit 0, brake ``p.brake_torque``.
+
+    The model is sampled at ``model_points_per_rev`` instants per crank turn
+    (0.18 deg) and interpolated linearly to the DAQ ``rate``: the error is far
+    below one encoder count. ``phase``: crank angle at t = 0 [rad]; ``ripple``:
+    relative crank-speed ripple, once per turn. The output torque is the brake
+    torque as it acts, the link force F3 that of the model.
+    """
+    from ._simulate import steady_trace
+
+    n_model = int(np.ceil(duration * rpm / 60.0 * model_points_per_rev)) + 1
+    ts = np.linspace(0.0, duration, n_model)
+    sim = steady_trace(p, rpm, p.brake_torque, ts, ripple=ripple, phase=phase)
+    t = np.arange(int(round(duration * rate))) / rate
+    at = lambda y: np.interp(t, ts, np.asarray(y))  # noqa: E731
+    return Traces(t=t, th2=at(sim.th2[:, 0]), ths=at(sim.ths[:, 0]), tho=at(sim.tho),
+                  link_force=at(sim.link_force[:, 0]), output_torque=at(sim.brake_torque))
+
+
 def make_traces(p: Params, rpm: float, *, cycles: int, rate: float = SEED_RATE,
-                ripple: float = 0.0, model: str = "rigid") -> Traces:
+                ripple: float = 0.0, model: str = "dynamic") -> Traces:
     """Traces of ``cycles`` crank turns at ``rpm`` sampled at ``rate`` [Hz].
 
-    ``model``: ``"rigid"`` (:func:`rigid_traces`). The record starts
-    ``LEAD`` of a turn before crank angle 0 and ends as long after the last
-    cycle, so that all ``cycles`` are whole in the log.
+    ``model``: ``"dynamic"`` (:func:`model_traces`, steady state) or
+    ``"rigid"`` (:func:`rigid_traces`). The record starts ``LEAD`` of a turn
+    before crank angle 0 and ends as long after the last cycle, so that all
+    ``cycles`` are whole in the log.
     """
     duration = (cycles + 2 * LEAD) * 60.0 / rpm
+    kw = dict(duration=duration, rate=rate, ripple=ripple, phase=-2 * np.pi * LEAD)
+    if model == "dynamic":
+        return model_traces(p, rpm, **kw)
     if model == "rigid":
-        return rigid_traces(p, rpm, duration=duration, rate=rate, ripple=ripple,
-                            phase=-2 * np.pi * LEAD)
-    raise ParameterError(f"unknown model {model!r} (known: rigid)")
+        return rigid_traces(p, rpm, **kw)
+    raise ParameterError(f"unknown model {model!r} (known: dynamic, rigid)")

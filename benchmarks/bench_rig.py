@@ -55,7 +55,8 @@ def main() -> None:
             base = np.loadtxt(path, skiprows=2)
             tb = time.perf_counter() - t0
             assert base.shape == data.shape
-            print(f"baseline np.loadtxt {tb:6.2f} s; read_raw takes {(t1 - t_start) / tb:.2f}x its time")
+            print(f"baseline np.loadtxt {tb:6.2f} s; "
+                  f"read_raw takes {(t1 - t_start) / tb:.2f}x its time")
 
 
 if __name__ == "__main__":

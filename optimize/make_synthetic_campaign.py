@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 import bcvt_jax  # noqa: F401  (float64)
-from bcvt_jax._params import Params, save_params
+from bcvt_jax._errors import SolverError
+from bcvt_jax._params import Params, atomic_write, save_params
 from bcvt_jax._rig_process import process_traces, write_processed
 from bcvt_jax._rig_read import RigCalibration, decode_raw
 from bcvt_jax._synth import make_traces, raw_from_traces, write_raw
@@ -45,6 +46,32 @@ def main() -> None:
     args = ap.parse_args()
     out = Path(args.out)
     p_true = Params().replace(**TRUE_PARAMS)
+    points = [(r, t) for t in TORQUES for r in RPMS]
+    table, skipped = [], []
+    for i, (rpm, torque) in enumerate(points):
+        p = p_true.replace(brake_torque=torque)
+        rate = SAMPLES_PER_ENCODER_CYCLE * RIG.cycles_per_rev * rpm / 60.0
+        try:
+            tr = make_traces(p, rpm, cycles=CYCLES, rate=rate, model=args.model)
+        except SolverError as e:  # recorded in true_params.toml, not hidden
+            skipped.append((rpm, torque, str(e)))
+            print(f"[{i + 1}/{len(points)}] {rpm:g} rpm {torque:g} N m: SKIPPED ({e})")
+            continue
+        raw = raw_from_traces(tr, rig=RIG, seed=args.seed + i)
+        stem = f"{rpm:g}rpm_{torque:g}Nm"
+        name = f"raw_{stem}.txt"
+        log = process_traces(decode_raw(raw, rig=RIG, params=p, name=name), name=name)
+        write_processed(out / "processed" / f"cycles_{stem}.csv", log)
+        table.append((rpm, torque, log.speed_ratio, log.rpm, log.brake_torque, len(log.warnings),
+                      f"processed/cycles_{stem}.csv",
+                      f"raw/{name}" if (rpm, torque) in RAW_KEPT else ""))
+        if (rpm, torque) in RAW_KEPT:
+            write_raw(out / "raw" / name, raw,
+                      title=f"BCVT rig DAQ export -- SYNTHETIC ({args.model} model, {rpm:g} rpm, "
+                            f"{torque:g} N m, noise seed {args.seed + i}, {rate:.0f} Hz)")
+        print(f"[{i + 1}/{len(points)}] {stem}: speed ratio {log.speed_ratio:.4f}, "
+              f"read back {log.rpm:.2f} rpm, {log.brake_torque:.3f} N m"
+              + "".join(f"\n    warning: {w}" for w in log.warnings), flush=True)
     save_params(
         out / "true_params.toml", p_true, rig=RIG.to_dict(),
         synthetic={
@@ -56,25 +83,14 @@ def main() -> None:
             "samples_per_encoder_cycle": SAMPLES_PER_ENCODER_CYCLE,
             "differs_from_seed": sorted(TRUE_PARAMS),
             "made": datetime.date.today().isoformat(),
+            "skipped": [f"{r:g} rpm {t:g} N m: {why}" for r, t, why in skipped],
         },
     )
-    points = [(r, t) for t in TORQUES for r in RPMS]
-    for i, (rpm, torque) in enumerate(points):
-        p = p_true.replace(brake_torque=torque)
-        rate = SAMPLES_PER_ENCODER_CYCLE * RIG.cycles_per_rev * rpm / 60.0
-        tr = make_traces(p, rpm, cycles=CYCLES, rate=rate, model=args.model)
-        raw = raw_from_traces(tr, rig=RIG, seed=args.seed + i)
-        stem = f"{rpm:g}rpm_{torque:g}Nm"
-        name = f"raw_{stem}.txt"
-        log = process_traces(decode_raw(raw, rig=RIG, params=p, name=name), name=name)
-        write_processed(out / "processed" / f"cycles_{stem}.csv", log)
-        if (rpm, torque) in RAW_KEPT:
-            write_raw(out / "raw" / name, raw,
-                      title=f"BCVT rig DAQ export -- SYNTHETIC ({args.model} model, {rpm:g} rpm, "
-                            f"{torque:g} N m, noise seed {args.seed + i}, {rate:.0f} Hz)")
-        print(f"[{i + 1}/{len(points)}] {stem}: speed ratio {log.speed_ratio:.4f}, "
-              f"read back {log.rpm:.2f} rpm, {log.brake_torque:.3f} N m"
-              + (f"; warnings: {len(log.warnings)}" if log.warnings else ""), flush=True)
+    # The operating points as read back from the logs (FORMATS.md target-curve columns first).
+    atomic_write(out / "campaign.csv", "rpm,brake_torque,speed_ratio,rpm_read,brake_torque_read,"
+                 "warnings,processed,raw\n" + "".join(
+                     f"{r:g},{t:g},{sr:.6f},{rr:.4f},{tt:.4f},{nw},{pf},{rf}\n"
+                     for r, t, sr, rr, tt, nw, pf, rf in table))
 
 
 if __name__ == "__main__":

@@ -93,12 +93,13 @@ def test_savgol_derivative_exact_on_cubics_and_lowpass():
 # --- round trip: model -> raw file -> processed ---------------------------------------
 
 
-@pytest.fixture(scope="module")
-def round_trip(tmp_path_factory):
-    """Rigid-kinematics traces at 300 rpm +-3 % ripple, 2.5 N m, 111 kHz, 3 cycles."""
+@pytest.fixture(scope="module", params=["rigid", "dynamic"])
+def round_trip(request):
+    """Model traces at 300 rpm +-3 % crank-speed ripple, 2.5 N m, 111 kHz, 3 cycles:
+    the rigid kinematics with an ideal clutch, and the dynamic model's steady state."""
     p = Params().replace(brake_torque=2.5)
     rig = RigCalibration(crank_index_angle=211.19, sprag_index_angle=126.966)
-    tr = make_traces(p, 300.0, cycles=3, rate=111_000.0, ripple=0.03, model="rigid")
+    tr = make_traces(p, 300.0, cycles=3, rate=111_000.0, ripple=0.03, model=request.param)
     raw = raw_from_traces(tr, rig=rig, seed=3)
     log = process_traces(decode_raw(raw, rig=rig, params=p))
     return p, rig, tr, raw, log
@@ -129,8 +130,9 @@ def test_round_trip_speeds_and_operating_point(round_trip):
         assert np.sqrt(np.mean((est - true) ** 2)) < 0.02 * np.max(np.abs(true))
     assert log.rpm == pytest.approx(300.0, rel=0.01)
     assert log.brake_torque == pytest.approx(2.5, rel=0.01)
-    # speed ratio of the ideal unloaded clutch: mean of max(0, k24) (MODEL.md: 0.0583)
-    assert log.speed_ratio == pytest.approx(0.0583, rel=0.01)
+    true_ratio = (np.interp(log.t[-1], tr.t, tr.tho) - np.interp(log.t[0], tr.t, tr.tho)) / (
+        np.interp(log.t[-1], tr.t, tr.th2) - np.interp(log.t[0], tr.t, tr.th2))
+    assert log.speed_ratio == pytest.approx(true_ratio, rel=0.01)
 
 
 def test_round_trip_through_files(round_trip, tmp_path):
@@ -255,6 +257,18 @@ def test_missing_crank_index_pulse_warned(data_lines, data_rig, tmp_path):
     assert log.n_cycles == 3
 
 
+def test_irregular_crank_index_warned(data_lines, data_rig, tmp_path):
+    lines, h = data_lines
+    cells = _cells(lines[h:])
+    c, steps = _counter_steps(cells)
+    mid = (steps[0] + steps[1]) // 2
+    for i in range(mid, len(cells)):  # a spurious count half way round
+        cells[i][9] = str(c[i] + 1)
+    log, msgs = _read(_write(tmp_path, lines[:h], _join(cells)), data_rig)
+    assert any("2 irregular crank index pulses" in m for m in msgs)
+    assert log.n_cycles == 3
+
+
 def test_no_crank_index_refused(data_lines, data_rig, tmp_path):
     lines, h = data_lines
     cells = _cells(lines[h:])
@@ -374,3 +388,14 @@ def test_cli_process_messages(data_lines, tmp_path, capsys, monkeypatch):
     assert not out2.exists()
     assert cli.main(["process", str(tmp_path / "missing.txt")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_notebook_05_runs():
+    import nbclient
+    import nbformat
+
+    nb = nbformat.read(ROOT / "notebooks" / "05_rig_logs.ipynb", as_version=4)
+    nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
+                            resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
+    text = "".join(o.get("text", "") for c in nb.cells for o in c.get("outputs", []))
+    assert "3 cycles: 400.00 rpm" in text and "warning:" in text and "error:" in text

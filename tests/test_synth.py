@@ -76,7 +76,8 @@ def test_too_low_rate_refused_and_glitches_counted():
 
 def test_cli_synth_writes_raw_and_processed(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(cli, "SUBCOMMANDS", ("process", "synth"))
-    code = cli.main(["synth", "--rpm", "250,350", "--torque", "5", "--cycles", "2",
+    code = cli.main(["synth", "--model", "rigid", "--rpm", "250,350", "--torque", "5",
+                     "--cycles", "2",
                      "--rate", "40000", "--ripple", "0.03", "--out-dir", str(tmp_path)])
     assert code == 0
     out = capsys.readouterr().out
@@ -88,6 +89,7 @@ def test_cli_synth_writes_raw_and_processed(tmp_path, capsys, monkeypatch):
         log = read_log(raw)
         csv = read_log(tmp_path / "cycles_250rpm_5Nm.csv")
     assert log.n_cycles == csv.n_cycles == 2
-    assert log.rpm == pytest.approx(250.0, rel=0.01) and log.brake_torque == pytest.approx(5, rel=0.01)
+    assert log.rpm == pytest.approx(250.0, rel=0.01)
+    assert log.brake_torque == pytest.approx(5.0, rel=0.01)
     assert cli.main(["synth", "--rpm", "300", "--cycles", "0"]) == 2
     assert capsys.readouterr().err.strip() == "bcvt: error: --cycles must be at least 1"

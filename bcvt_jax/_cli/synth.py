@@ -30,8 +30,9 @@ def add_parser(subparsers) -> None:
                    help=f"DAQ sample rate [Hz] (default {SEED_RATE:.0f})")
     p.add_argument("--ripple", type=float, default=0.0,
                    help="relative crank-speed ripple, once per turn (e.g. 0.03 for +-3 %%)")
-    p.add_argument("--model", choices=("rigid",), default="rigid",
-                   help="rigid: rigid spring, ideal clutch (pseudo-static)")
+    p.add_argument("--model", choices=("dynamic", "rigid"), default="dynamic",
+                   help="dynamic: the dynamic model on its periodic steady state (default); "
+                        "rigid: rigid spring, ideal clutch (pseudo-static)")
     p.add_argument("--torque-snr", type=float, default=TORQUE_SNR_DB,
                    help=f"torque gauge signal-to-noise ratio [dB] (default {TORQUE_SNR_DB})")
     p.add_argument("--force-snr", type=float, default=FORCE_SNR_DB,
