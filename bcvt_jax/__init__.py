@@ -51,6 +51,15 @@ from ._synth import make_traces as make_traces  # noqa: E402
 from ._synth import raw_from_traces as raw_from_traces  # noqa: E402
 from ._synth import rigid_traces as rigid_traces  # noqa: E402
 from ._synth import write_raw as write_raw  # noqa: E402
+from ._dynamics import Drive as Drive  # noqa: E402
+from ._simulate import Orbit as Orbit  # noqa: E402
+from ._simulate import Simulation as Simulation  # noqa: E402
+from ._simulate import Trace as Trace  # noqa: E402
+from ._simulate import periodic_state as periodic_state  # noqa: E402
+from ._simulate import run_trace as run_trace  # noqa: E402
+from ._simulate import simulate as simulate  # noqa: E402
+from ._simulate import steady_speed_ratio as steady_speed_ratio  # noqa: E402
+from ._simulate import steady_trace as steady_trace  # noqa: E402
 
 try:
     __version__ = importlib.metadata.version("bcvt-jax")
