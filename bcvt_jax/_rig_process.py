@@ -20,7 +20,7 @@ import numpy as np
 
 from ._errors import LogFormatError
 from ._params import Params, atomic_write
-from ._rig_read import RawTraces, RigCalibration, decode_raw, read_raw
+from ._rig_read import RawTraces, RigCalibration, decode_raw, read_raw, savgol_derivative
 
 PROCESSED_COLUMNS = ("t", "theta2", "theta4", "theta_out", "link_force", "output_torque")
 # Optional columns written after the six of FORMATS.md.
@@ -88,33 +88,6 @@ class ProcessedLog:
 
 # ---------------------------------------------------------------------------
 # Numerical tools
-
-
-def savgol_derivative(y: np.ndarray, window: int = 25, order: int = 3) -> np.ndarray:
-    """d y / d(index) by local least-squares polynomials (Savitzky-Golay).
-
-    ``window`` (odd) points, polynomial ``order``; the ends use the polynomial
-    fitted to the first / last ``window`` points.
-    """
-    y = np.asarray(y, dtype=float)
-    n = len(y)
-    if window % 2 == 0 or window <= order:
-        raise ValueError("savgol window must be odd and longer than the order")
-    if n < window:
-        raise LogFormatError(f"too few points ({n}) for a {window}-point speed estimate")
-    h = window // 2
-    x = np.arange(-h, h + 1, dtype=float)
-    vander = np.vander(x, order + 1, increasing=True)  # columns x^0 .. x^order
-    pinv = np.linalg.pinv(vander)  # rows: polynomial coefficients
-    out = np.empty(n)
-    # Centre: derivative at x = 0 is the linear coefficient.
-    out[h:n - h] = np.correlate(y, pinv[1], mode="valid")
-    # Ends: derivative of the fitted polynomial at the offset of each end point.
-    deriv = np.arange(1, order + 1) * 1.0
-    for block, xs, sl in ((y[:window], x[:h], slice(0, h)), (y[-window:], x[-h:], slice(n - h, n))):
-        coef = pinv @ block
-        out[sl] = np.polynomial.polynomial.polyval(xs, coef[1:] * deriv)
-    return out
 
 
 def fft_lowpass(y: np.ndarray, n_cycles: int, multiple: float) -> np.ndarray:

@@ -46,6 +46,9 @@ COLUMN_NAMES = (
 # A few bad rows are dropped with a warning; more than this fraction is refused.
 MAX_BAD_FRACTION = 0.01
 INDEX_THRESHOLD = -2.0  # V: the sprag index pulse is negative, below -2 V
+# Zeroing a housing that never passes its index: resampling and smoothing.
+ZERO_POINTS_PER_REV = 1000
+ZERO_WINDOW = 41
 
 
 class RigLogWarning(UserWarning):
@@ -369,6 +372,33 @@ def _crank_angle(t, a, counter, rig, name, messages):
     return edge_t, th2 - 2 * np.pi * np.floor(th2[0] / (2 * np.pi))
 
 
+def savgol_derivative(y: np.ndarray, window: int = 25, order: int = 3) -> np.ndarray:
+    """d y / d(index) by local least-squares polynomials (Savitzky-Golay).
+
+    ``window`` (odd) points, polynomial ``order``; the ends use the polynomial
+    fitted to the first / last ``window`` points.
+    """
+    y = np.asarray(y, dtype=float)
+    n = len(y)
+    if window % 2 == 0 or window <= order:
+        raise ValueError("savgol window must be odd and longer than the order")
+    if n < window:
+        raise LogFormatError(f"too few points ({n}) for a {window}-point speed estimate")
+    h = window // 2
+    x = np.arange(-h, h + 1, dtype=float)
+    vander = np.vander(x, order + 1, increasing=True)  # columns x^0 .. x^order
+    pinv = np.linalg.pinv(vander)  # rows: polynomial coefficients
+    out = np.empty(n)
+    # Centre: derivative at x = 0 is the linear coefficient.
+    out[h:n - h] = np.correlate(y, pinv[1], mode="valid")
+    # Ends: derivative of the fitted polynomial at the offset of each end point.
+    deriv = np.arange(1, order + 1) * 1.0
+    for block, xs, sl in ((y[:window], x[:h], slice(0, h)), (y[-window:], x[-h:], slice(n - h, n))):
+        coef = pinv @ block
+        out[sl] = np.polynomial.polynomial.polyval(xs, coef[1:] * deriv)
+    return out
+
+
 def _sprag_angle(t, counts, index, th2, p, rig, name, messages):
     """Housing angle [rad] at the samples, zeroed at the index (or the kinematics)."""
     from ._kinematics import fourbar
@@ -389,20 +419,32 @@ def _sprag_angle(t, counts, index, th2, p, rig, name, messages):
                             f"at t = {t[starts[wrong[0]]]:.6g} s): lost counts or a loose "
                             "encoder; zeroed at the first pulse")
         return np.deg2rad(rig.sprag_index_angle) + (counts - c0) * per_count
-    # No index pulse: zero by the kinematic model on the return strokes, where the
-    # clutch overruns and the housing follows the rigid rocker.
-    fb = fourbar(p, th2)
-    ret = np.asarray(fb.k24) < 0
-    if not ret.any():
-        raise LogFormatError(
-            f"{name}: sprag index (column 8) never pulses and there is no return stroke to "
-            "zero the housing angle against; record whole crank turns"
-        )
+    # No index pulse: zero by matching the model where the housing swings back.
+    # There the sprag clutch overruns, so the spring torque only accelerates the
+    # housing: th4k - ths = (J_sprag a - c_spring (w4k - ws)) / k_spring.
     rel = counts * per_count
-    offset = float(np.median(np.asarray(fb.th4)[ret] - rel[ret]))
+    turns = (th2[-1] - th2[0]) / (2 * np.pi)
+    tu = np.linspace(t[0], t[-1], max(int(turns * ZERO_POINTS_PER_REV), 2 * ZERO_WINDOW))
+    h = tu[1] - tu[0]
+    th2_u = np.interp(tu, t, th2)
+    r = np.interp(tu, t, rel)
+    ws = savgol_derivative(r, ZERO_WINDOW, 3) / h
+    acc = savgol_derivative(ws, ZERO_WINDOW, 3) / h
+    fb = fourbar(p, th2_u)
+    w4k = np.asarray(fb.k24) * np.gradient(th2_u, tu)
+    back = ws < -0.2 * np.max(np.abs(ws))
+    if not back.any():
+        raise LogFormatError(
+            f"{name}: sprag index (column 8) never pulses and the housing never swings back, "
+            "so its angle cannot be zeroed; record whole crank turns"
+        )
+    J, k, c = float(p.J_sprag), float(p.k_spring), float(p.c_spring)
+    deflection = (J * acc - c * (w4k - ws)) / k
+    offset = float(np.median((np.asarray(fb.th4) - deflection - r)[back]))
     _warn(messages, f"{name}: sprag index pulse (column 8) never occurs (the housing did not "
-                    "swing through it); housing angle zeroed by matching the kinematic model "
-                    "on the return strokes instead")
+                    "swing through it); housing angle zeroed instead by matching the model "
+                    "(rigid linkage, spring and housing inertia of --params) on the backward "
+                    "swings, where the clutch overruns")
     return rel + offset
 
 

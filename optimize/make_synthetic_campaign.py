@@ -26,6 +26,7 @@ from bcvt_jax._errors import SolverError
 from bcvt_jax._params import Params, atomic_write, save_params
 from bcvt_jax._rig_process import process_traces, write_processed
 from bcvt_jax._rig_read import RigCalibration, decode_raw
+from bcvt_jax._simulate import periodic_state
 from bcvt_jax._synth import make_traces, raw_from_traces, write_raw
 
 TRUE_PARAMS = dict(bearing_tau0=0.11, bearing_tau_sat=0.21, c_spring=0.0025)
@@ -33,7 +34,7 @@ TRUE_PARAMS = dict(bearing_tau0=0.11, bearing_tau_sat=0.21, c_spring=0.0025)
 RIG = RigCalibration(crank_index_angle=211.19, sprag_index_angle=126.966)
 RPMS = np.arange(200.0, 601.0, 50.0)
 TORQUES = (0.0, 2.5, 5.0, 7.0)
-RAW_KEPT = ((200.0, 0.0), (200.0, 5.0), (400.0, 0.0), (400.0, 2.5), (600.0, 0.0), (600.0, 7.0))
+RAW_KEPT = ((200.0, 0.0), (200.0, 5.0), (400.0, 0.0), (400.0, 2.5), (550.0, 0.0), (600.0, 7.0))
 CYCLES = 3
 SAMPLES_PER_ENCODER_CYCLE = 8
 
@@ -57,12 +58,17 @@ def main() -> None:
             skipped.append((rpm, torque, str(e)))
             print(f"[{i + 1}/{len(points)}] {rpm:g} rpm {torque:g} N m: SKIPPED ({e})")
             continue
+        # Largest Floquet multiplier of the orbit: >= 1 means the rig would not
+        # settle on it (period-2 or unsettled response).
+        mult = (float(periodic_state(p_true, rpm, torque).multiplier)
+                if args.model == "dynamic" else float("nan"))
         raw = raw_from_traces(tr, rig=RIG, seed=args.seed + i)
         stem = f"{rpm:g}rpm_{torque:g}Nm"
         name = f"raw_{stem}.txt"
         log = process_traces(decode_raw(raw, rig=RIG, params=p, name=name), name=name)
         write_processed(out / "processed" / f"cycles_{stem}.csv", log)
-        table.append((rpm, torque, log.speed_ratio, log.rpm, log.brake_torque, len(log.warnings),
+        table.append((rpm, torque, log.speed_ratio, log.rpm, log.brake_torque, mult,
+                      len(log.warnings),
                       f"processed/cycles_{stem}.csv",
                       f"raw/{name}" if (rpm, torque) in RAW_KEPT else ""))
         if (rpm, torque) in RAW_KEPT:
@@ -71,6 +77,7 @@ def main() -> None:
                             f"{torque:g} N m, noise seed {args.seed + i}, {rate:.0f} Hz)")
         print(f"[{i + 1}/{len(points)}] {stem}: speed ratio {log.speed_ratio:.4f}, "
               f"read back {log.rpm:.2f} rpm, {log.brake_torque:.3f} N m"
+              + f", multiplier {mult:.3f}"
               + "".join(f"\n    warning: {w}" for w in log.warnings), flush=True)
     save_params(
         out / "true_params.toml", p_true, rig=RIG.to_dict(),
@@ -88,9 +95,9 @@ def main() -> None:
     )
     # The operating points as read back from the logs (FORMATS.md target-curve columns first).
     atomic_write(out / "campaign.csv", "rpm,brake_torque,speed_ratio,rpm_read,brake_torque_read,"
-                 "warnings,processed,raw\n" + "".join(
-                     f"{r:g},{t:g},{sr:.6f},{rr:.4f},{tt:.4f},{nw},{pf},{rf}\n"
-                     for r, t, sr, rr, tt, nw, pf, rf in table))
+                 "multiplier,warnings,processed,raw\n" + "".join(
+                     f"{r:g},{t:g},{sr:.6f},{rr:.4f},{tt:.4f},{mu:.4f},{nw},{pf},{rf}\n"
+                     for r, t, sr, rr, tt, mu, nw, pf, rf in table))
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ from bcvt_jax._rig_process import (
     fft_lowpass,
     process_traces,
     read_log,
-    savgol_derivative,
     write_processed,
 )
 from bcvt_jax._rig_read import (
@@ -25,6 +24,7 @@ from bcvt_jax._rig_read import (
     load_rig,
     quadrature_counts,
     rig_calibration,
+    savgol_derivative,
 )
 from bcvt_jax._synth import make_traces, raw_from_traces
 
@@ -286,8 +286,8 @@ def test_no_sprag_index_zeroed_by_kinematics(data_lines, data_rig, tmp_path):
         r[7] = "5.00"
     log, msgs = _read(_write(tmp_path, lines[:h], _join(cells)), data_rig)
     assert len(msgs) == 1 and "sprag index pulse (column 8) never occurs" in msgs[0]
-    # The return strokes follow the kinematics closely: within half a degree here.
-    assert np.max(np.abs(np.rad2deg(log.theta4 - clean.theta4))) < 0.5
+    # Matched on the backward swings (clutch overrunning): within two counts here.
+    assert np.max(np.abs(np.rad2deg(log.theta4 - clean.theta4))) < 2 * QUAD_COUNT
 
 
 def test_irregular_sprag_index_warned(data_lines, data_rig, tmp_path):
