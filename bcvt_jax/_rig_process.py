@@ -25,9 +25,6 @@ from ._rig_read import RawTraces, RigCalibration, decode_raw, read_raw, savgol_d
 PROCESSED_COLUMNS = ("t", "theta2", "theta4", "theta_out", "link_force", "output_torque")
 # Optional columns written after the six of FORMATS.md.
 EXTRA_COLUMNS = ("omega2", "omega4", "omega_out", "cycle")
-UNITS = {"t": "s", "theta2": "deg", "theta4": "deg", "theta_out": "deg", "link_force": "N",
-         "output_torque": "N m", "omega2": "rad/s", "omega4": "rad/s", "omega_out": "rad/s",
-         "cycle": "-"}
 # The output "turns" where its speed exceeds this fraction of its peak speed.
 TURNING_FRACTION = 0.25
 
@@ -110,18 +107,17 @@ def _window_mean(t: np.ndarray, y: np.ndarray, centres: np.ndarray, width: np.nd
 # Processing
 
 
-def operating_point(omega2_mean_rpm: float, output_torque: np.ndarray,
-                    omega_out: np.ndarray, name: str = "rig log") -> tuple[float, float]:
-    """(rpm, brake torque [N m]): the brake torque is the mean output torque
-    where the output turns faster than ``TURNING_FRACTION`` of its peak speed."""
+def brake_torque_of(output_torque: np.ndarray, omega_out: np.ndarray,
+                    name: str = "rig log") -> float:
+    """Brake torque [N m] of a log: the mean output torque where the output
+    turns faster than ``TURNING_FRACTION`` of its peak speed (as the seed did)."""
     peak = float(np.max(omega_out))
     if not peak > 0.0:
         raise LogFormatError(
             f"{name}: the output shaft never turns, so the brake torque cannot be read "
             "from the log; give it explicitly (--brake-torque)"
         )
-    turning = omega_out > TURNING_FRACTION * peak
-    return omega2_mean_rpm, float(np.mean(output_torque[turning]))
+    return float(np.mean(output_torque[omega_out > TURNING_FRACTION * peak]))
 
 
 def process_traces(tr: RawTraces, *, points_per_rev: int = 500, lowpass: float | None = 20.0,
@@ -164,19 +160,17 @@ def process_traces(tr: RawTraces, *, points_per_rev: int = 500, lowpass: float |
     dt = savgol_derivative(ts, savgol_window, savgol_order)
     omega2, omega4, omega_out = (savgol_derivative(a, savgol_window, savgol_order) / dt
                                  for a in (theta2, theta4, theta_out))
-    mean_rpm = 60.0 * n_cycles / (starts[-1] - starts[0])
-    op_rpm, op_torque = mean_rpm, brake_torque
+    if rpm is None:
+        rpm = 60.0 * n_cycles / (starts[-1] - starts[0])
     if brake_torque is None:
-        op_rpm, op_torque = operating_point(mean_rpm, torque, omega_out, name)
-    if rpm is not None:
-        op_rpm = rpm
+        brake_torque = brake_torque_of(torque, omega_out, name)
     if lowpass:
         force = fft_lowpass(force, n_cycles, lowpass)
         torque = fft_lowpass(torque, n_cycles, lowpass)
     return ProcessedLog(
         t=ts, theta2=theta2, theta4=theta4, theta_out=theta_out, link_force=force,
         output_torque=torque, omega2=omega2, omega4=omega4, omega_out=omega_out,
-        rpm=float(op_rpm), brake_torque=float(op_torque), points_per_rev=points_per_rev,
+        rpm=float(rpm), brake_torque=float(brake_torque), points_per_rev=points_per_rev,
         warnings=tr.warnings, source=name,
     )
 
@@ -200,8 +194,22 @@ def write_processed(path: str | os.PathLike, log: ProcessedLog) -> None:
     atomic_write(path, buf.getvalue())
 
 
-def _read_processed(path: Path, *, points_per_rev: int | None, savgol_window: int,
-                    savgol_order: int, rpm, brake_torque) -> ProcessedLog:
+def _bad_processed_line(lines: list[str], width: int) -> str:
+    """What is wrong with the first unreadable data line of a processed CSV."""
+    for i, line in enumerate(lines[1:], start=2):
+        fields = line.split(",")
+        if len(fields) != width:
+            return f"line {i} has {len(fields)} values, the header names {width} columns"
+        for f in fields:
+            try:
+                float(f)
+            except ValueError:
+                return f"line {i}: {f.strip()!r} is not a number"
+    return "unreadable processed log"
+
+
+def _read_processed(path: Path, *, savgol_window: int, savgol_order: int, rpm,
+                    brake_torque) -> ProcessedLog:
     name = path.name
     text = path.read_text(errors="replace")
     lines = text.splitlines()
@@ -210,10 +218,12 @@ def _read_processed(path: Path, *, points_per_rev: int | None, savgol_window: in
     if missing:
         raise LogFormatError(f"{name}: processed log lacks column(s) {', '.join(missing)} "
                              f"(header must start {','.join(PROCESSED_COLUMNS)})")
+    if not any(ln.strip() for ln in lines[1:]):
+        raise LogFormatError(f"{name}: processed log has a header but no data rows")
     try:
         data = np.loadtxt(io.StringIO("\n".join(lines[1:])), delimiter=",", ndmin=2)
-    except ValueError as e:
-        raise LogFormatError(f"{name}: unreadable processed row ({e})") from None
+    except ValueError:
+        raise LogFormatError(f"{name}: {_bad_processed_line(lines, len(header))}") from None
     if data.shape[1] != len(header):
         raise LogFormatError(f"{name}: rows have {data.shape[1]} values, header names "
                              f"{len(header)} columns")
@@ -227,7 +237,7 @@ def _read_processed(path: Path, *, points_per_rev: int | None, savgol_window: in
     else:
         k = np.floor(theta2 / (2 * np.pi) + 1e-9)
         counts = np.bincount((k - k.min()).astype(int))
-    n = points_per_rev or int(counts[0])
+    n = int(counts[0])
     if np.any(counts != n) or len(data) % n:
         raise LogFormatError(f"{name}: processed log is not whole cycles of {n} rows each")
     t = col["t"]
@@ -239,18 +249,13 @@ def _read_processed(path: Path, *, points_per_rev: int | None, savgol_window: in
     for ang, om in (("theta2", "omega2"), ("theta4", "omega4"), ("theta_out", "omega_out")):
         speeds[om] = col[om] if om in col else (
             savgol_derivative(angles[ang], savgol_window, savgol_order) / dt)
-    n_cycles = len(t) // n
-    period_total = (t[-1] - t[0]) * n_cycles / (n_cycles - 1 / n)
-    mean_rpm = 60.0 * n_cycles / period_total
-    op_rpm, op_torque = mean_rpm, brake_torque
+    if rpm is None:  # rows span n_cycles turns less one instant
+        rpm = 60.0 * (len(t) - 1) / n / (t[-1] - t[0])
     if brake_torque is None:
-        op_rpm, op_torque = operating_point(mean_rpm, col["output_torque"], speeds["omega_out"],
-                                            name)
-    if rpm is not None:
-        op_rpm = rpm
+        brake_torque = brake_torque_of(col["output_torque"], speeds["omega_out"], name)
     return ProcessedLog(
         t=t, **angles, link_force=col["link_force"], output_torque=col["output_torque"],
-        **speeds, rpm=float(op_rpm), brake_torque=float(op_torque), points_per_rev=n,
+        **speeds, rpm=float(rpm), brake_torque=float(brake_torque), points_per_rev=n,
         source=name,
     )
 
@@ -278,8 +283,8 @@ def read_log(path: str | os.PathLike, *, rig: RigCalibration | None = None,
     if not path.is_file():
         raise LogFormatError(f"rig log {str(path)!r} not found")
     if is_processed(path):
-        return _read_processed(path, points_per_rev=None, savgol_window=savgol_window,
-                               savgol_order=savgol_order, rpm=rpm, brake_torque=brake_torque)
+        return _read_processed(path, savgol_window=savgol_window, savgol_order=savgol_order,
+                               rpm=rpm, brake_torque=brake_torque)
     data, messages = read_raw(path)
     tr = decode_raw(data, rig=rig, params=params, name=path.name)
     tr = dataclasses.replace(tr, warnings=messages + tr.warnings)

@@ -128,12 +128,13 @@ def raw_from_traces(tr: Traces, *, rig: RigCalibration | None = None,
     x2 = (tr.th2 - np.deg2rad(rig.crank_index_angle)) * cyc + 0.25
     xs = (tr.ths - np.deg2rad(rig.sprag_index_angle)) * cyc + 0.375
     xo = tr.tho * cyc + rng.uniform(0.0, 1.0)
-    worst = max(np.max(np.abs(np.diff(x2))) * 2, np.max(np.abs(np.diff(xs))) * 4,
-                np.max(np.abs(np.diff(xo))) * 4)
+    # Decoding needs under a quarter encoder cycle per sample (one x4 count; for the
+    # crank, the index lies a quarter cycle from the edges).
+    worst = 4 * max(np.max(np.abs(np.diff(x))) for x in (x2, xs, xo))
     if worst >= 1.0:
         raise ParameterError(
             f"sample rate {rate:.6g} Hz is too low for these speeds: an encoder moves "
-            f"{worst:.2f} counts per sample (must be under 1); raise the rate"
+            f"{worst:.2f} quarter cycles per sample (must be under 1); raise the rate"
         )
     noise = lambda: rng.normal(0.0, encoder_noise, n)  # noqa: E731
     quarter_s = np.mod(np.floor(4.0 * xs), 4 * cpr)

@@ -362,6 +362,15 @@ def test_processed_log_faults(tmp_path):
     bad.write_text("\n".join(src[:-7]) + "\n")
     with pytest.raises(LogFormatError, match="not whole cycles of 500 rows"):
         read_log(bad)
+    bad.write_text(src[0] + "\n")
+    with pytest.raises(LogFormatError, match="header but no data rows"):
+        read_log(bad)
+    bad.write_text("\n".join(src[:1000] + [src[1000].replace(",", ",nan,", 1)]) + "\n")
+    with pytest.raises(LogFormatError, match="line 1001 has 11 values, the header names 10"):
+        read_log(bad)
+    bad.write_text("\n".join(src[:10] + [src[10].replace(",", ",x", 1)]) + "\n")
+    with pytest.raises(LogFormatError, match="line 11: 'x.*' is not a number"):
+        read_log(bad)
 
 
 def test_cli_process_messages(data_lines, tmp_path, capsys, monkeypatch):
