@@ -408,3 +408,35 @@ def test_notebook_05_runs():
                             resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
     text = "".join(o.get("text", "") for c in nb.cells for o in c.get("outputs", []))
     assert "3 cycles: 400.00 rpm" in text and "warning:" in text and "error:" in text
+
+
+def _flip_many(cells):
+    for i in _quiet_rows(cells, (5, 6), range(100, len(cells) - 100, 400)):
+        cells[i][5], cells[i][6] = (f"{-float(cells[i][c]):.2f}" for c in (5, 6))
+    return _join(cells)
+
+
+REFUSED = {
+    "nine columns": (lambda cells: _join([r[:9] for r in cells]), "rows have 9 columns"),
+    "no crank index": (lambda cells: _join([r[:9] + ["0"] for r in cells]), "never steps"),
+    "glitch storm": (_flip_many, "illegal quadrature transitions"),
+    "mostly NaN": (lambda cells: _join([r[:2] + ["nan"] + r[3:] if i % 20 == 0 else r
+                                        for i, r in enumerate(cells)]), "NaN"),
+    "time reversed": (lambda cells: _join(cells[::-1]), "does not increase"),
+    "empty": (lambda cells: [], "no numeric data rows"),
+}
+
+
+@pytest.mark.parametrize("fault", sorted(REFUSED))
+def test_cli_refuses_each_fault_in_one_line(fault, data_lines, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(cli, "SUBCOMMANDS", ("process", "synth"))
+    lines, h = data_lines
+    make, expected = REFUSED[fault]
+    path = _write(tmp_path, lines[:h], make(_cells(lines[h:])))
+    out = tmp_path / "cycles.csv"
+    code = cli.main(["process", str(path), "--out", str(out), "--params",
+                     str(LOGS / "true_params.toml")])
+    err = capsys.readouterr().err
+    assert code == 2 and not out.exists()
+    assert err.startswith("bcvt: error: faulty.txt: ") and expected in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
