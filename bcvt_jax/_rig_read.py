@@ -163,51 +163,48 @@ def read_raw(path: str | os.PathLike) -> tuple[np.ndarray, tuple[str, ...]]:
         raise LogFormatError(f"rig log {str(path)!r} not found") from None
     except IsADirectoryError:
         raise LogFormatError(f"rig log {str(path)!r} is a directory, not a file") from None
-    try:
-        text = raw.decode("ascii")
-    except UnicodeDecodeError:
-        try:
-            text = raw.decode("latin-1")
-        except UnicodeDecodeError:  # pragma: no cover - latin-1 decodes anything
-            raise LogFormatError(f"{name}: not a text file") from None
     messages: list[str] = []
 
     # Skip the header: leading lines that are not all numbers.
     pos, header_lines = 0, 0
-    while pos < len(text):
-        end = text.find("\n", pos)
-        end = len(text) if end < 0 else end
-        fields = text[pos:end].split()
+    while pos < len(raw):
+        end = raw.find(b"\n", pos)
+        end = len(raw) if end < 0 else end
+        fields = raw[pos:end].decode("latin-1").split()
         if fields and all(_is_number(f) for f in fields):
             break
         pos, header_lines = end + 1, header_lines + 1
-    body = text[pos:]
+    body = raw[pos:]
     if not body.strip():
         raise LogFormatError(f"{name}: no numeric data rows found (is this a DAQ export?)")
 
-    if not body.endswith("\n"):
-        last_start = body.rfind("\n") + 1
-        if len(body[last_start:].split()) != N_COLUMNS:
-            line_no = header_lines + body.count("\n") + 1
+    tail = body.rstrip()  # trailing blank lines and line ends (CR LF too)
+    if b"\n" not in body[len(tail):]:  # the last row has no line end: cut off?
+        last_start = tail.rfind(b"\n") + 1
+        if len(tail[last_start:].split()) != N_COLUMNS:
+            line_no = header_lines + tail.count(b"\n") + 1
             _warn(messages, f"{name}: file ends mid-row (line {line_no}, cut off during "
                             "export?); that incomplete row was dropped")
-            body = body[:last_start]
-    n_rows = body.count("\n") + (0 if body.endswith("\n") else 1)
+            tail = tail[:last_start].rstrip()
+    body = tail + b"\n"
+    n_rows = body.count(b"\n")
 
-    # numpy's C parser is the fastest reader here (about 0.4 s per 1e6 values on
+    # numpy's C parser is the fastest reader here (about 0.7 s per 1e7 values on
     # one core); on any irregular row fall back to a row-by-row pass that names it.
     try:
-        data = np.loadtxt(io.StringIO(body), ndmin=2)
+        data = np.loadtxt(io.BytesIO(body), ndmin=2)
         if data.shape != (n_rows, N_COLUMNS):
             data = None
     except ValueError:
         data = None
     if data is None:
-        data = _parse_slowly(body, name, header_lines, messages)
+        data, line_of = _parse_slowly(body.decode("latin-1"), name, header_lines, messages)
+    else:
+        line_of = header_lines + 1 + np.arange(len(data))
 
     bad = ~np.all(np.isfinite(data), axis=1)
     if bad.any():
-        lines = header_lines + 1 + np.flatnonzero(bad)
+        lines = line_of[bad]
         if bad.mean() > MAX_BAD_FRACTION:
             raise LogFormatError(
                 f"{name}: {int(bad.sum())} of {len(data)} rows hold NaN or infinite values "
@@ -215,27 +212,30 @@ def read_raw(path: str | os.PathLike) -> tuple[np.ndarray, tuple[str, ...]]:
             )
         _warn(messages, f"{name}: {int(bad.sum())} rows with NaN or infinite values dropped "
                         f"(lines {_lines_preview(lines)})")
-        data = data[~bad]
+        data, line_of = data[~bad], line_of[~bad]
     if len(data) < 2:
         raise LogFormatError(f"{name}: fewer than 2 usable data rows")
     dt = np.diff(data[:, 0])
     if np.any(dt <= 0):
         i = int(np.flatnonzero(dt <= 0)[0]) + 1
         raise LogFormatError(
-            f"{name}: time (column 1) does not increase at line {header_lines + i + 1}; "
+            f"{name}: time (column 1) does not increase at line {line_of[i]}; "
             "is this one continuous recording?"
         )
     return data, tuple(messages)
 
 
-def _parse_slowly(body: str, name: str, header_lines: int, messages: list[str]) -> np.ndarray:
-    """Row-by-row parse that finds the bad rows (wrong field count, not numbers)."""
-    rows, bad_lines, widths = [], [], []
+def _parse_slowly(body: str, name: str, header_lines: int, messages: list[str]):
+    """Row-by-row parse that finds the bad rows (wrong field count, not numbers).
+
+    Returns the good rows and their line numbers in the file.
+    """
+    rows, good_lines, bad_lines, widths = [], [], [], []
     lines = body.split("\n")
-    if lines and lines[-1] == "":
-        lines.pop()
     for i, line in enumerate(lines):
         fields = line.split()
+        if not fields:  # blank line
+            continue
         widths.append(len(fields))
         try:
             values = [float(f) for f in fields]
@@ -245,6 +245,7 @@ def _parse_slowly(body: str, name: str, header_lines: int, messages: list[str]) 
             bad_lines.append(header_lines + 1 + i)
         else:
             rows.append(values)
+            good_lines.append(header_lines + 1 + i)
     widths_arr = np.asarray(widths)
     typical = int(np.bincount(widths_arr).argmax()) if len(widths_arr) else 0
     if typical != N_COLUMNS:
@@ -253,14 +254,15 @@ def _parse_slowly(body: str, name: str, header_lines: int, messages: list[str]) 
             f"({', '.join(COLUMN_NAMES)})"
         )
     bad = np.asarray(bad_lines)
-    if len(bad) > MAX_BAD_FRACTION * len(lines):
+    if len(bad) > MAX_BAD_FRACTION * len(widths):
         raise LogFormatError(
-            f"{name}: {len(bad)} of {len(lines)} rows are short or not numbers "
+            f"{name}: {len(bad)} of {len(widths)} rows are short or not numbers "
             f"(first at line {bad[0]}); the log is unusable"
         )
-    _warn(messages, f"{name}: {len(bad)} short or non-numeric rows dropped "
-                    f"(lines {_lines_preview(bad)})")
-    return np.asarray(rows, dtype=float).reshape(-1, N_COLUMNS)
+    if len(bad):
+        _warn(messages, f"{name}: {len(bad)} short or non-numeric rows dropped "
+                        f"(lines {_lines_preview(bad)})")
+    return np.asarray(rows, dtype=float).reshape(-1, N_COLUMNS), np.asarray(good_lines)
 
 
 # ---------------------------------------------------------------------------

@@ -206,6 +206,18 @@ def test_clean_data_file_has_no_warnings(data_lines, data_rig, tmp_path):
     assert log.brake_torque == pytest.approx(2.5, rel=0.01)
 
 
+def test_windows_line_ends_and_blank_lines_are_fine(data_lines, data_rig, tmp_path):
+    lines, h = data_lines
+    clean, _ = _read(DATA_RAW, data_rig)
+    rows = list(lines[h:])
+    rows.insert(5000, "")
+    path = tmp_path / "crlf.txt"
+    path.write_bytes(("\r\n".join(lines[:h] + rows) + "\r\n\r\n").encode())
+    log, msgs = _read(path, data_rig)
+    assert msgs == []
+    np.testing.assert_array_equal(log.theta4, clean.theta4)
+
+
 def test_glitches_are_counted_and_processed(data_lines, data_rig, tmp_path):
     lines, h = data_lines
     cells = _cells(lines[h:])
