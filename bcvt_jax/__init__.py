@@ -60,6 +60,18 @@ from ._pseudostatic import input_torque as input_torque  # noqa: E402
 from ._pseudostatic import mechanical_advantage as mechanical_advantage  # noqa: E402
 from ._pseudostatic import pseudostatic_speed_ratio as pseudostatic_speed_ratio  # noqa: E402
 from ._pseudostatic import torque_demand as torque_demand  # noqa: E402
+from ._rig_process import plot_cycles as plot_cycles  # noqa: E402
+from ._rig_process import process_traces as process_traces  # noqa: E402
+from ._rig_process import ProcessedLog as ProcessedLog  # noqa: E402
+from ._rig_process import read_log as read_log  # noqa: E402
+from ._rig_process import write_processed as write_processed  # noqa: E402
+from ._rig_read import decode_raw as decode_raw  # noqa: E402
+from ._rig_read import load_rig as load_rig  # noqa: E402
+from ._rig_read import RawTraces as RawTraces  # noqa: E402
+from ._rig_read import read_raw as read_raw  # noqa: E402
+from ._rig_read import rig_calibration as rig_calibration  # noqa: E402
+from ._rig_read import RigCalibration as RigCalibration  # noqa: E402
+from ._rig_read import RigLogWarning as RigLogWarning  # noqa: E402
 from ._simulate import Orbit as Orbit  # noqa: E402
 from ._simulate import periodic_state as periodic_state  # noqa: E402
 from ._simulate import run_trace as run_trace  # noqa: E402
@@ -71,6 +83,11 @@ from ._simulate import Trace as Trace  # noqa: E402
 from ._spring import beam_stress as beam_stress  # noqa: E402
 from ._spring import spring_deflection as spring_deflection  # noqa: E402
 from ._spring import spring_torque as spring_torque  # noqa: E402
+from ._synth import make_traces as make_traces  # noqa: E402
+from ._synth import raw_from_traces as raw_from_traces  # noqa: E402
+from ._synth import rigid_traces as rigid_traces  # noqa: E402
+from ._synth import Traces as Traces  # noqa: E402
+from ._synth import write_raw as write_raw  # noqa: E402
 
 try:
     __version__ = importlib.metadata.version("bcvt-jax")

@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-SUBCOMMANDS = ("kinematics", "pseudostatic", "design")
+SUBCOMMANDS = ("kinematics", "pseudostatic", "process", "synth", "fit", "design")
 
 
 def build_parser() -> argparse.ArgumentParser:
