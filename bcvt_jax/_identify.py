@@ -37,6 +37,7 @@ DEFAULT_FREE = ("bearing_tau0", "bearing_tau_sat", "c_spring")
 #: Channels compared per log; housing angle and output torque are optional.
 CHANNELS = ("omega_out", "theta_out", "theta4")
 _FAILED = 10.0  # residual given to samples of a log whose solve failed
+_TORQUE_NOISE = 0.25  # N m: a mean brake torque read below -this is not noise
 
 
 class LogData(eqx.Module):
@@ -91,9 +92,10 @@ def prepare_logs(logs: Sequence, *, window: str = "steady", n_points: int = 100)
         if not (np.isfinite(log.rpm) and log.rpm > 0):
             raise FitError(f"{name}: its operating point cannot be read (crank speed "
                            f"{log.rpm} rpm); give --rpm")
-        if not (np.isfinite(log.brake_torque) and log.brake_torque >= 0):
+        if not (np.isfinite(log.brake_torque) and log.brake_torque > -_TORQUE_NOISE):
             raise FitError(f"{name}: its brake torque cannot be read ({log.brake_torque} N m); "
                            "give --torque")
+        brake = max(float(log.brake_torque), 0.0)  # an unloaded log reads about 0 +- noise
         w2 = log.rpm * 2 * np.pi / 60
         if window == "steady":
             m = _mean_cycle(log, n_points)
@@ -106,7 +108,7 @@ def prepare_logs(logs: Sequence, *, window: str = "steady", n_points: int = 100)
                   "omega_out": np.asarray(log.omega_out)[pick],
                   "theta4": np.asarray(log.theta4)[pick]}
         scale = [max(float(np.ptp(ch[c])), 1e-3) for c in CHANNELS]
-        rows.append((log.rpm, log.brake_torque, ts, ch, log.speed_ratio, scale, name))
+        rows.append((log.rpm, brake, ts, ch, log.speed_ratio, scale, name))
     return LogData(
         rpm=jnp.asarray([r[0] for r in rows]),
         brake_torque=jnp.asarray([r[1] for r in rows]),
@@ -129,6 +131,12 @@ def model_channels(p: Params, data: LogData):
         return tr.tho + bad, tr.wo + bad, tr.ths[:, 0] + bad, ratio + bad
 
     return jax.vmap(one)(data.rpm, data.brake_torque, data.ts)
+
+
+def _solved(p: Params, data: LogData) -> list[bool]:
+    """Whether the model solves at every log's operating point."""
+    tho = model_channels(p, data)[0]
+    return [bool(ok) for ok in np.all(np.isfinite(np.asarray(tho)), axis=1)]
 
 
 class _Problem(eqx.Module):
@@ -189,6 +197,7 @@ def fit(
     n_starts: int = 1,
     seed: int = 0,
     max_steps: int = 40,
+    rtol: float = 1e-4,
     progress: bool = True,
 ) -> FitResult:
     """Fit the ``free`` parameters of ``start`` to processed rig ``logs``.
@@ -202,39 +211,55 @@ def fit(
     y_start = fs.to_y(start)
     y0 = jnp.concatenate([y_start[None], y_start[None] + 0.5 * jax.random.normal(
         jax.random.PRNGKey(seed), (max(n_starts, 1) - 1, len(fs.names)))])
+    bad = [n for n, ok in zip(data.names, _solved(start, data)) if not ok]
+    if bad:
+        raise FitError(f"the model cannot be solved at the start parameters for "
+                       f"{', '.join(bad)}; check --params")
     loss0 = 0.5 * float(jnp.sum(_residuals(y_start, pb) ** 2))
-    if not np.isfinite(loss0):
-        raise FitError("the model cannot be evaluated at the starting parameters "
-                       "(non-finite residuals); check --params")
-    res = least_squares(_residuals, y0, pb, max_steps=max_steps, progress=progress,
+    res = least_squares(_residuals, y0, pb, max_steps=max_steps, rtol=rtol, atol=1e-8,
+                        progress=progress,
                         describe=lambda y: fs.describe(fs.to_params(start, y)), label="fit")
     loss = float(res.loss)
-    if not np.isfinite(loss) or loss > loss0 * (1 + 1e-9):
+    if not np.isfinite(loss) or loss > loss0 * (1 + 1e-9) or not all(
+            _solved(fs.to_params(start, res.y), data)):
         raise FitError(f"the fit diverged (misfit {loss:.3g}, start {loss0:.3g}); try other "
                        "start values (--params), fewer free parameters, or more logs")
     return _summarise(fs, start, pb, res.y, loss, int(res.steps))
 
 
+def _log_of_residual(data: LogData) -> np.ndarray:
+    """Which log each residual belongs to (the layout of :func:`_residuals`)."""
+    n_logs, n = data.ts.shape
+    per_sample = np.repeat(np.arange(n_logs), n)
+    groups = [per_sample] * len(CHANNELS)
+    if data.window == "steady":
+        groups.append(np.arange(n_logs))
+    return np.concatenate(groups)
+
+
 def _summarise(fs: FreeSet, start: Params, pb: _Problem, y, loss: float, steps: int):
+    """Standard errors by the cluster-robust (sandwich) covariance, one cluster
+    per log: residuals within a log are correlated (model and sensor errors
+    persist over a cycle), between logs they are independent. The plain
+    ``s^2 (J^T J)^-1`` would understate the errors many times over."""
     p = fs.to_params(start, y)
     jac = np.asarray(jax.jacfwd(_residuals)(y, pb))
-    jac_x = jac / np.asarray(fs.dx_dy(y))[None, :]  # d residual / d physical value
-    m, n = jac.shape
-    sigma2 = 2 * loss / max(m - n, 1)
+    r = np.asarray(_residuals(y, pb))
     x = np.array([float(getattr(p, k)) for k in fs.names])
-    rel = jac_x * x[None, :]  # sensitivity to relative changes
+    rel = jac / np.asarray(fs.dx_dy(y))[None, :] * x[None, :]  # d residual / d log(value)
     u, s, vt = np.linalg.svd(rel, full_matrices=False)
-    cov_rel = sigma2 * (vt.T / np.maximum(s, 1e-300) ** 2) @ vt
-    stderr = np.sqrt(np.diag(cov_rel)) * np.abs(x)
-    d = np.sqrt(np.diag(cov_rel))
+    a_inv = (vt.T / np.maximum(s, 1e-300) ** 2) @ vt  # (J^T J)^-1, relative coordinates
+    groups = _log_of_residual(pb.data)
+    n_logs = len(pb.data.names)
+    score = np.stack([rel[groups == g].T @ r[groups == g] for g in range(n_logs)])
+    meat = score.T @ score * n_logs / max(n_logs - 1, 1)
+    cov_rel = a_inv @ meat @ a_inv
+    d = np.sqrt(np.maximum(np.diag(cov_rel), 1e-300))
+    stderr = d * np.abs(x)
     corr = cov_rel / np.outer(d, d)
-    weak = set()
-    for i, k in enumerate(fs.names):
-        if stderr[i] > 0.5 * abs(x[i]):
-            weak.add(k)
-    if s[-1] < 1e-8 * s[0]:  # near-singular: name the parameters of the weakest direction
-        v = np.abs(vt[-1])
-        weak.update(k for k, c in zip(fs.names, v) if c > 0.3)
+    weak = {k for k, e in zip(fs.names, d) if e > 0.5}  # relative standard error > 50 %
+    if s[-1] < 1e-6 * s[0]:  # near-singular: name the parameters of the weakest direction
+        weak.update(k for k, c in zip(fs.names, np.abs(vt[-1])) if c > 0.3)
     return FitResult(
         params=p, free=fs.names, stderr={k: float(e) for k, e in zip(fs.names, stderr)},
         correlation=corr, residual_norm=float(np.sqrt(2 * loss)), steps=steps,

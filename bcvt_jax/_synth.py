@@ -199,6 +199,22 @@ def model_traces(p: Params, rpm: float, *, duration: float, rate: float = SEED_R
                   link_force=at(sim.link_force[:, 0]), output_torque=at(sim.brake_torque))
 
 
+def runup_traces(p: Params, rpm: float, *, duration: float, rate: float = SEED_RATE,
+                 model_points_per_rev: int = 2048) -> Traces:
+    """Traces of a run-up from rest (:func:`~bcvt_jax.run_trace`): at t = 0 the
+    crank is at 0 and at speed, housing and output at rest (MODEL.md section 2).
+    Run-ups show the spring damping, which steady cycles barely do."""
+    from ._simulate import run_trace
+
+    n_model = int(np.ceil(duration * rpm / 60.0 * model_points_per_rev)) + 1
+    ts = np.linspace(0.0, duration, n_model)
+    sim = run_trace(p, rpm, p.brake_torque, ts)
+    t = np.arange(int(round(duration * rate))) / rate
+    at = lambda y: np.interp(t, ts, np.asarray(y))  # noqa: E731
+    return Traces(t=t, th2=at(sim.th2[:, 0]), ths=at(sim.ths[:, 0]), tho=at(sim.tho),
+                  link_force=at(sim.link_force[:, 0]), output_torque=at(sim.brake_torque))
+
+
 def make_traces(p: Params, rpm: float, *, cycles: int, rate: float = SEED_RATE,
                 ripple: float = 0.0, model: str = "dynamic") -> Traces:
     """Traces of ``cycles`` crank turns at ``rpm`` sampled at ``rate`` [Hz].

@@ -1,0 +1,68 @@
+"""Identification: fresh synthetic logs with known parameters, fitted from the seed."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import bcvt_jax as bcvt
+from bcvt_jax._cli import main
+from bcvt_jax._identify import fit
+from bcvt_jax._rig_process import process_traces
+from bcvt_jax._rig_read import RigCalibration, decode_raw
+from bcvt_jax._synth import make_traces, raw_from_traces
+
+SEED = bcvt.Params()
+TRUE = SEED.replace(bearing_tau0=0.12, bearing_tau_sat=0.20, c_spring=0.0024)
+RIG = RigCalibration()
+
+
+def _log(p, rpm, torque, seed):
+    """A synthetic rig log, raw DAQ columns decoded and processed as a real one."""
+    p = p.replace(brake_torque=torque)
+    rate = 8 * RIG.cycles_per_rev * rpm / 60.0  # 8 samples per encoder cycle
+    tr = make_traces(p, rpm, cycles=3, rate=rate)
+    raw = raw_from_traces(tr, rig=RIG, seed=seed)
+    name = f"synthetic_{rpm:g}rpm_{torque:g}Nm"
+    log = process_traces(decode_raw(raw, rig=RIG, params=p, name=name), name=name)
+    return dataclasses.replace(log, source=name)
+
+
+@pytest.fixture(scope="module")
+def logs():
+    points = [(200, 0.0), (300, 0.0), (400, 0.0), (500, 0.0), (300, 2.5), (400, 5.0)]
+    return [_log(TRUE, rpm, t, i) for i, (rpm, t) in enumerate(points)]
+
+
+@pytest.mark.slow
+def test_fit_recovers_known_parameters_within_their_errors(logs):
+    r = fit(logs, SEED, n_points=50, max_steps=15, progress=False)
+    got = {k: float(getattr(r.params, k)) for k in r.free}
+    want = {k: float(getattr(TRUE, k)) for k in r.free}
+    assert got["bearing_tau0"] == pytest.approx(want["bearing_tau0"], rel=0.05)
+    assert got["bearing_tau_sat"] == pytest.approx(want["bearing_tau_sat"], rel=0.05)
+    assert got["c_spring"] == pytest.approx(want["c_spring"], rel=0.20)
+    for k in r.free:
+        assert abs(got[k] - want[k]) < 3 * r.stderr[k], (k, got[k], want[k], r.stderr[k])
+    assert r.unidentifiable == ()
+    assert r.correlation.shape == (3, 3)
+    np.testing.assert_allclose(np.diag(r.correlation), 1.0)
+
+
+def test_parameters_the_logs_cannot_determine_are_flagged(logs):
+    """The beam's modulus enters the stress, not the dynamics: no log can tell it."""
+    r = fit(logs[-2:], TRUE, free=("bearing_tau_sat", "beam_E"), n_points=30, max_steps=1,
+            progress=False)
+    assert r.unidentifiable == ("beam_E",)
+    assert r.stderr["beam_E"] > float(TRUE.beam_E)
+
+
+def test_bad_fit_input_gives_one_line_errors(logs, tmp_path):
+    with pytest.raises(bcvt.FitError, match="operating point cannot be read"):
+        fit([dataclasses.replace(logs[0], rpm=float("nan"))], SEED, progress=False)
+    with pytest.raises(bcvt.ParameterError, match="bearing_tau"):
+        fit(logs[:1], SEED, free=("bearing_tauzero",), progress=False)
+    out = tmp_path / "fitted.toml"
+    assert main(["fit", "data/logs/processed/cycles_300rpm_2.5Nm.csv", "--free", "k_sprng",
+                 "--out", str(out)]) == 2
+    assert not out.exists()
