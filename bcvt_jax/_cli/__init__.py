@@ -9,15 +9,21 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+from pathlib import Path
 
-SUBCOMMANDS = ("kinematics", "pseudostatic", "design")
+SUBCOMMANDS = ("kinematics", "pseudostatic", "design", "sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="bcvt",
         description="Beale CVT simulator and design optimizer (bcvt-jax).",
+    )
+    parser.add_argument(
+        "--no-cache", action="store_true",
+        help="do not use the persistent compilation cache (also: BCVT_NO_CACHE=1)",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in SUBCOMMANDS:
@@ -29,6 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     from .._errors import BcvtError
 
     args = build_parser().parse_args(argv)
+    _enable_compilation_cache(args)
     try:
         args.run(args)
     except BcvtError as e:
@@ -44,3 +51,26 @@ def main(argv: list[str] | None = None) -> int:
         print("bcvt: interrupted", file=sys.stderr)
         return 130
     return 0
+
+
+# --- persistent compilation cache -----------------------------------------------------
+
+
+def compilation_cache_dir() -> Path:
+    """``$BCVT_CACHE_DIR``, else ``$XDG_CACHE_HOME/bcvt-jax/xla`` (``~/.cache/...``)."""
+    if os.environ.get("BCVT_CACHE_DIR"):
+        return Path(os.environ["BCVT_CACHE_DIR"]).expanduser()
+    root = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(root).expanduser() / "bcvt-jax" / "xla"
+
+
+def _enable_compilation_cache(args: argparse.Namespace) -> None:
+    """Keep compiled programs on disk so that the next ``bcvt`` call with the same
+    shapes skips XLA compilation (JAX's persistent compilation cache). Off with
+    ``--no-cache`` or ``BCVT_NO_CACHE=1``."""
+    if args.no_cache or os.environ.get("BCVT_NO_CACHE", "0").strip() not in ("", "0"):
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(compilation_cache_dir()))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
