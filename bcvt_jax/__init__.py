@@ -45,6 +45,14 @@ from ._pseudostatic import torque_demand as torque_demand  # noqa: E402
 from ._spring import beam_stress as beam_stress  # noqa: E402
 from ._spring import spring_deflection as spring_deflection  # noqa: E402
 from ._spring import spring_torque as spring_torque  # noqa: E402
+from ._sweep import DesignGrid as DesignGrid  # noqa: E402
+from ._sweep import SweepResult as SweepResult  # noqa: E402
+from ._sweep import device_mesh as device_mesh  # noqa: E402
+from ._sweep import grid_designs as grid_designs  # noqa: E402
+from ._sweep import init_distributed as init_distributed  # noqa: E402
+from ._sweep import read_designs as read_designs  # noqa: E402
+from ._sweep import stack_params as stack_params  # noqa: E402
+from ._sweep import sweep as sweep  # noqa: E402
 
 try:
     __version__ = importlib.metadata.version("bcvt-jax")

@@ -237,10 +237,16 @@ def _model_fn(model: str, opts: tuple):
 @functools.lru_cache(maxsize=32)
 def _sharded(model: str, opts: tuple, mesh: Mesh):
     """The jitted, sharded, vmapped model (built once per model/options/mesh, so
-    that jit's cache sees the same function and compiles each shape once)."""
+    that jit's cache sees the same function and compiles each shape once).
+
+    Each device maps the model over its own slice with no collectives, so the
+    check of replicated-vs-varying values (``check_vma``), which the models'
+    loop carries would trip, is off.
+    """
     f = jax.vmap(_model_fn(model, opts))
     spec = P(_AXIS)
-    return jax.jit(jax.shard_map(f, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec))
+    return jax.jit(jax.shard_map(f, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec,
+                                 check_vma=False))
 
 
 def device_mesh(devices: Sequence | None = None) -> Mesh:

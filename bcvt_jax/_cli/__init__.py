@@ -67,10 +67,13 @@ def compilation_cache_dir() -> Path:
 def _enable_compilation_cache(args: argparse.Namespace) -> None:
     """Keep compiled programs on disk so that the next ``bcvt`` call with the same
     shapes skips XLA compilation (JAX's persistent compilation cache). Off with
-    ``--no-cache`` or ``BCVT_NO_CACHE=1``."""
+    ``--no-cache`` or ``BCVT_NO_CACHE=1``. Programs that compile in under 0.2 s
+    are not kept, unless ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` says
+    otherwise."""
     if args.no_cache or os.environ.get("BCVT_NO_CACHE", "0").strip() not in ("", "0"):
         return
     import jax
 
     jax.config.update("jax_compilation_cache_dir", str(compilation_cache_dir()))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
