@@ -5,9 +5,8 @@ leading design axis (``n_units`` is static and shared). :func:`sweep` evaluates
 every design at every operating point ``(rpm, brake_torque)``: the
 ``designs x points`` pairs are laid out on one batch axis, cut into chunks of a
 fixed size (the last one padded, so one shape compiles once per process), and
-each chunk is split over a :class:`jax.sharding.Mesh` of all visible devices
-with ``jax.shard_map``. Each device runs its own ``vmap`` of the model, with no
-communication between devices until the results are gathered.
+each chunk, a ``vmap`` of the model, is split over a 1-D
+:class:`jax.sharding.Mesh` of all visible devices by ``jit``'s shardings.
 
 Several processes (hosts) join one sweep through ``jax.distributed``: call
 :func:`init_distributed` first, then every process runs the same sweep on the
@@ -236,17 +235,17 @@ def _model_fn(model: str, opts: tuple):
 
 @functools.lru_cache(maxsize=32)
 def _sharded(model: str, opts: tuple, mesh: Mesh):
-    """The jitted, sharded, vmapped model (built once per model/options/mesh, so
-    that jit's cache sees the same function and compiles each shape once).
+    """The jitted, vmapped model with its batch axis split over ``mesh``.
 
-    Each device maps the model over its own slice with no collectives, so the
-    check of replicated-vs-varying values (``check_vma``), which the models'
-    loop carries would trip, is off.
+    Built once per model/options/mesh, so that jit's cache sees the same
+    function and compiles each shape once. XLA's SPMD partitioner splits the
+    batch; the batched solver loops then agree on their stopping test across
+    devices at each step (one small all-reduce). ``jax.shard_map`` would
+    avoid that, but lineax's linear solves inside diffrax's implicit solver
+    fail under its manual mesh (patrick-kidger/lineax#185).
     """
-    f = jax.vmap(_model_fn(model, opts))
-    spec = P(_AXIS)
-    return jax.jit(jax.shard_map(f, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec,
-                                 check_vma=False))
+    batch = NamedSharding(mesh, P(_AXIS))
+    return jax.jit(jax.vmap(_model_fn(model, opts)), in_shardings=batch, out_shardings=batch)
 
 
 def device_mesh(devices: Sequence | None = None) -> Mesh:
