@@ -9,6 +9,7 @@ import jax
 # through the solver need double precision.
 jax.config.update("jax_enable_x64", True)
 
+from ._dynamics import Drive as Drive  # noqa: E402
 from ._errors import BcvtError as BcvtError  # noqa: E402
 from ._errors import FitError as FitError  # noqa: E402
 from ._errors import LinkageError as LinkageError  # noqa: E402
@@ -42,6 +43,14 @@ from ._pseudostatic import input_torque as input_torque  # noqa: E402
 from ._pseudostatic import mechanical_advantage as mechanical_advantage  # noqa: E402
 from ._pseudostatic import pseudostatic_speed_ratio as pseudostatic_speed_ratio  # noqa: E402
 from ._pseudostatic import torque_demand as torque_demand  # noqa: E402
+from ._simulate import Orbit as Orbit  # noqa: E402
+from ._simulate import Simulation as Simulation  # noqa: E402
+from ._simulate import Trace as Trace  # noqa: E402
+from ._simulate import periodic_state as periodic_state  # noqa: E402
+from ._simulate import run_trace as run_trace  # noqa: E402
+from ._simulate import simulate as simulate  # noqa: E402
+from ._simulate import steady_speed_ratio as steady_speed_ratio  # noqa: E402
+from ._simulate import steady_trace as steady_trace  # noqa: E402
 from ._spring import beam_stress as beam_stress  # noqa: E402
 from ._spring import spring_deflection as spring_deflection  # noqa: E402
 from ._spring import spring_torque as spring_torque  # noqa: E402
