@@ -83,6 +83,9 @@ class SweepResult:
         designs: the :class:`DesignGrid` swept.
         rpm, brake_torque: operating points, shape ``(m,)`` [rev/min, N m].
         speed_ratio: shape ``(n, m)``, NaN where the model failed [-].
+        settled: shape ``(n, m)``, True where the ratio is a settled steady state
+            (dynamic model: a stable periodic orbit, largest Floquet multiplier
+            below 1; else the rig shows a period-2 or unsettled response).
         model: ``"dynamic"`` or ``"pseudostatic"``.
     """
 
@@ -90,6 +93,7 @@ class SweepResult:
     rpm: np.ndarray
     brake_torque: np.ndarray
     speed_ratio: np.ndarray
+    settled: np.ndarray
     model: str
 
     @property
@@ -97,14 +101,16 @@ class SweepResult:
         return int(np.sum(~np.isfinite(self.speed_ratio)))
 
     def table(self) -> tuple[list[str], np.ndarray]:
-        """Header and rows: design, varied parameters, rpm, brake_torque, speed_ratio;
-        one row per design x operating point (points vary fastest)."""
+        """Header and rows: design, varied parameters, rpm, brake_torque, speed_ratio,
+        settled (1/0); one row per design x operating point (points vary fastest)."""
         n, m = self.speed_ratio.shape
         design = np.repeat(np.arange(n), m)
-        header = ["design", *self.designs.names, "rpm", "brake_torque", "speed_ratio"]
+        header = ["design", *self.designs.names, "rpm", "brake_torque", "speed_ratio",
+                  "settled"]
         rows = np.column_stack([
             design, self.designs.values[design], np.tile(self.rpm, n),
             np.tile(self.brake_torque, n), self.speed_ratio.reshape(-1),
+            self.settled.reshape(-1),
         ])
         return header, rows
 
@@ -213,14 +219,21 @@ def read_designs(path, base: Params | None = None) -> DesignGrid:
 
 
 def _pseudostatic(p: Params, rpm, brake_torque):
-    del rpm  # no inertia: the pseudo-static ratio does not depend on speed
-    return pseudostatic_speed_ratio(p, brake_torque)
+    """(speed ratio, settled) without inertia: the ratio does not depend on ``rpm``."""
+    del rpm
+    r = pseudostatic_speed_ratio(p, brake_torque)
+    return r, jnp.isfinite(r)
 
 
 def _dynamic(p: Params, rpm, brake_torque, **opts):
-    from ._simulate import steady_speed_ratio
+    """(speed ratio, settled) on the periodic orbit, as ``steady_speed_ratio``, but a
+    failed solve gives NaN for that point alone instead of stopping the sweep."""
+    from ._simulate import _f, _operating_point, _raw_ratio, _split_opts
 
-    return steady_speed_ratio(p, rpm, brake_torque, **opts)
+    drive_opts, o = _split_opts(dict(opts))
+    q, drive = _operating_point(p, _f(rpm), _f(brake_torque), drive_opts)
+    r, orbit, failed = _raw_ratio(q, drive, o)
+    return jnp.where(failed, jnp.nan, r), ~failed & (orbit.multiplier < 1.0)
 
 
 def _model_fn(model: str, opts: tuple):
@@ -278,7 +291,7 @@ def _arg_specs(template: Params, size: int, sharding) -> tuple:
         x = np.asarray(x)
         return jax.ShapeDtypeStruct((size, *x.shape[1:]), x.dtype, sharding=sharding)
 
-    scalar = jax.ShapeDtypeStruct((size,), np.float64, sharding=sharding)
+    scalar = jax.ShapeDtypeStruct((size,), np.dtype(float), sharding=sharding)
     return jax.tree_util.tree_map(spec, template), scalar, scalar
 
 
@@ -374,7 +387,7 @@ def sweep(
     total = n * m
     size = chunk_plan(fn, host_params, total, mesh, model, chunk_size)
     sharding = NamedSharding(mesh, P(_AXIS))
-    out = np.empty(total)
+    ratio, settled = np.empty(total), np.empty(total, bool)
 
     def launch(start):
         idx = np.minimum(np.arange(start, start + size), total - 1)  # pad with the last pair
@@ -389,12 +402,12 @@ def sweep(
         ahead = launch(nxt) if nxt is not None else None  # overlaps with the gather below
         start, res = pending
         stop = min(start + size, total)
-        out[start:stop] = _to_host(res)[: stop - start]
+        ratio[start:stop], settled[start:stop] = (_to_host(x)[: stop - start] for x in res)
         bar.update(stop - start)
         pending = ahead
     bar.close()
-    out[~np.isfinite(out)] = np.nan
-    return SweepResult(designs, rpm, brake, out.reshape(n, m), model)
+    settled &= np.isfinite(ratio)
+    return SweepResult(designs, rpm, brake, ratio.reshape(n, m), settled.reshape(n, m), model)
 
 
 def _progress_bar(total: int, model: str, enabled: bool):

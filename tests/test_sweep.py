@@ -113,7 +113,7 @@ def test_table_rows_are_design_major():
     g = bj.grid_designs({"k_spring": [20.0, 30.0]})
     res = bj.sweep(g, [0.0, 0.0], [0.0, 5.0], model="pseudostatic")
     header, rows = res.table()
-    assert header == ["design", "k_spring", "rpm", "brake_torque", "speed_ratio"]
+    assert header == ["design", "k_spring", "rpm", "brake_torque", "speed_ratio", "settled"]
     np.testing.assert_array_equal(rows[:, 0], [0, 0, 1, 1])
     np.testing.assert_array_equal(rows[:, 1], [20, 20, 30, 30])
     np.testing.assert_array_equal(rows[:, 4], res.speed_ratio.reshape(-1))
@@ -165,6 +165,30 @@ def test_sharded_over_four_devices_equals_one_device_and_compiles_once():
     assert r["compiles_again"] == 0
 
 
+SHARDED_DYNAMIC = """
+    import json
+    import jax, numpy as np
+    import bcvt_jax as bj
+
+    g = bj.grid_designs({"k_spring": [18.0, 24.07, 30.0]})
+    rpm, tq = np.array([300.0]), np.array([2.5])  # loaded: settles (MODEL.md)
+    one = bj.sweep(g, rpm, tq, model="dynamic", devices=jax.devices()[:1])
+    four = bj.sweep(g, rpm, tq, model="dynamic")  # 3 pairs on 4 devices: one padded
+    print(json.dumps({"one": one.speed_ratio.tolist(), "four": four.speed_ratio.tolist(),
+                      "settled": bool(one.settled.all() and four.settled.all())}))
+"""
+
+
+def test_dynamic_sweep_sharded_equals_one_device():
+    r = json.loads(_python(SHARDED_DYNAMIC, devices=4).strip().splitlines()[-1])
+    one = np.array(r["one"])
+    assert one.shape == (3, 1) and np.all((one > 0.02) & (one < 0.1)) and r["settled"]
+    # Equal to the solver's accuracy (rtol 1e-7, Newton tolerance 1e-7): the batch
+    # shape per device changes XLA's vectorisation and so the last bits, which the
+    # adaptive step control amplifies. A misplaced design would differ by ~7 %.
+    np.testing.assert_allclose(r["four"], one, rtol=1e-5)
+
+
 def test_second_call_compiles_nothing():
     from jax import monitoring
 
@@ -193,9 +217,9 @@ def test_cli_grid_writes_table(tmp_path, no_cache, capsys):
                  "--torque", "0,2.5", "--model", "pseudostatic", "--no-progress",
                  "--out", str(out)]) == 0
     lines = out.read_text().splitlines()
-    assert lines[0] == "design,r2,k_spring,rpm,brake_torque,speed_ratio"
+    assert lines[0] == "design,r2,k_spring,rpm,brake_torque,speed_ratio,settled"
     data = np.loadtxt(out, delimiter=",", skiprows=1)
-    assert data.shape == (8, 6)
+    assert data.shape == (8, 7) and np.all(data[:, 6] == 1)
     p = bj.Params().replace(r2=data[3, 1], k_spring=data[3, 2])
     assert data[3, 4] == 2.5
     np.testing.assert_allclose(data[3, 5], float(bj.pseudostatic_speed_ratio(p, 2.5)),

@@ -17,7 +17,8 @@ def add_parser(sub) -> None:
         "grid (--grid NAME=LIST, repeated) or a CSV file with one column per parameter "
         "name and one design per row (--params-grid); the other parameters come from "
         "--params. Writes one row per design x point: design, the varied parameters, "
-        "rpm, brake_torque, speed_ratio ('nan' where the solver failed).",
+        "rpm, brake_torque, speed_ratio ('nan' where the solver failed), settled (1 for a "
+        "stable steady state, 0 where the response is period-2 or unsettled).",
     )
     _common.add_params_option(p)
     designs = p.add_mutually_exclusive_group(required=True)
@@ -106,6 +107,10 @@ def run(args) -> None:
         ok = np.isfinite(result.speed_ratio)
         if result.n_failed:
             print(f"{result.n_failed} of {ok.size} points failed (speed_ratio nan)")
+        unsettled = int(np.sum(ok & ~result.settled))
+        if unsettled:
+            print(f"{unsettled} of {ok.size} points are not a settled steady state "
+                  "(settled 0: period-2 or unsettled response)")
         if ok.any():
             print(f"speed ratio {np.min(result.speed_ratio[ok]):.4g} .. "
                   f"{np.max(result.speed_ratio[ok]):.4g}")
