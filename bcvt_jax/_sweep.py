@@ -411,7 +411,7 @@ def sweep(
 
 
 def _progress_bar(total: int, model: str, enabled: bool):
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     return tqdm(total=total, desc=f"sweep ({model})", unit="pt", disable=not enabled,
                 mininterval=1.0)
