@@ -29,13 +29,14 @@ import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from ._errors import ParameterError
+from ._errors import ParameterError, SolverError
 from ._params import (
     CURVE_NAMES,
     PARAMETER_NAMES,
@@ -397,15 +398,23 @@ def sweep(
 
     starts = range(0, total, size)
     bar = _progress_bar(total, model, enabled=progress and jax.process_index() == 0)
-    pending = launch(starts[0])
-    for nxt in itertools.chain(starts[1:], [None]):
-        ahead = launch(nxt) if nxt is not None else None  # overlaps with the gather below
-        start, res = pending
-        stop = min(start + size, total)
-        ratio[start:stop], settled[start:stop] = (_to_host(x)[: stop - start] for x in res)
-        bar.update(stop - start)
-        pending = ahead
-    bar.close()
+    try:
+        pending = launch(starts[0])
+        for nxt in itertools.chain(starts[1:], [None]):
+            ahead = launch(nxt) if nxt is not None else None  # overlaps the gather below
+            start, res = pending
+            stop = min(start + size, total)
+            ratio[start:stop], settled[start:stop] = (_to_host(x)[: stop - start] for x in res)
+            bar.update(stop - start)
+            pending = ahead
+    except (jax.errors.JaxRuntimeError, eqx.EquinoxRuntimeError) as e:
+        cause = str(e).strip().splitlines()[0][:200]
+        raise SolverError(
+            f"the {model} sweep stopped at a runtime check of the solver ({cause}); set "
+            "EQX_ON_ERROR=nan to get NaN for the failing points instead"
+        ) from None
+    finally:
+        bar.close()
     settled &= np.isfinite(ratio)
     return SweepResult(designs, rpm, brake, ratio.reshape(n, m), settled.reshape(n, m), model)
 

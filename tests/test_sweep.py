@@ -292,6 +292,33 @@ def test_persistent_cache_is_used_by_a_second_process(tmp_path):
     assert not off.exists()
 
 
+NO_CALLBACKS = """
+    import jax, equinox as eqx
+    from equinox import _errors
+    from bcvt_jax._cli import _checks_without_callbacks
+
+    def has_callback():
+        return "callback" in str(jax.make_jaxpr(lambda x: eqx.error_if(x, x < 0, "no"))(1.0))
+
+    with _checks_without_callbacks():
+        inside = has_callback()
+    print("INSIDE", inside, "AFTER", _errors.EQX_ON_ERROR)
+"""
+
+
+def test_cache_makes_equinox_checks_cacheable_in_a_command(tmp_path, monkeypatch):
+    # JAX never writes a program with host callbacks to the persistent cache.
+    monkeypatch.delenv("EQX_ON_ERROR", raising=False)
+    assert "INSIDE False AFTER raise" in _python(NO_CALLBACKS)
+    from equinox import _errors
+
+    monkeypatch.setenv("BCVT_NO_CACHE", "0")
+    monkeypatch.setenv("BCVT_CACHE_DIR", str(tmp_path / "xla"))
+    assert main(["sweep", "--grid", "k_spring=20", "--model", "pseudostatic", "--no-progress",
+                 "--out", str(tmp_path / "t.csv")]) == 0
+    assert _errors.EQX_ON_ERROR == "raise"  # main([...]) from Python leaves equinox alone
+
+
 # --- notebook -------------------------------------------------------------------------
 
 

@@ -8,6 +8,7 @@ missing file) becomes one line on stderr and exit status 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
 import sys
@@ -35,9 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     from .._errors import BcvtError
 
     args = build_parser().parse_args(argv)
-    _enable_compilation_cache(args)
     try:
-        args.run(args)
+        with _compilation_cache(args, command_line=argv is None):
+            args.run(args)
     except BcvtError as e:
         print(f"bcvt: error: {e}", file=sys.stderr)
         return 2
@@ -64,16 +65,46 @@ def compilation_cache_dir() -> Path:
     return Path(root).expanduser() / "bcvt-jax" / "xla"
 
 
-def _enable_compilation_cache(args: argparse.Namespace) -> None:
+@contextlib.contextmanager
+def _compilation_cache(args: argparse.Namespace, command_line: bool):
     """Keep compiled programs on disk so that the next ``bcvt`` call with the same
     shapes skips XLA compilation (JAX's persistent compilation cache). Off with
     ``--no-cache`` or ``BCVT_NO_CACHE=1``. Programs that compile in under 0.2 s
     are not kept, unless ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` says
-    otherwise."""
+    otherwise. ``command_line``: ``bcvt`` is the process (not ``main([...])``
+    called from Python), so its runtime checks may be made cacheable."""
     if args.no_cache or os.environ.get("BCVT_NO_CACHE", "0").strip() not in ("", "0"):
+        yield
         return
     import jax
 
     jax.config.update("jax_compilation_cache_dir", str(compilation_cache_dir()))
     if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    if not command_line:
+        yield
+        return
+    with _checks_without_callbacks():
+        yield
+
+
+@contextlib.contextmanager
+def _checks_without_callbacks():
+    """JAX never caches a program that calls back to Python, and equinox's runtime
+    checks (``eqx.error_if``, inside diffrax and lineax) are such callbacks. While a
+    command runs with the cache on, they give NaN instead (equinox's
+    ``EQX_ON_ERROR=nan``); solver failures still reach the user through the
+    solvers' result flags (SolverError, or NaN in a sweep). An ``EQX_ON_ERROR``
+    set by the user wins. Only for a command-line process: equinox keeps the
+    traced checks in its jit cache, so the switch would outlive the command in
+    a Python session."""
+    from equinox import _errors
+
+    if "EQX_ON_ERROR" in os.environ or not hasattr(_errors, "EQX_ON_ERROR"):
+        yield
+        return
+    before, _errors.EQX_ON_ERROR = _errors.EQX_ON_ERROR, "nan"
+    try:
+        yield
+    finally:
+        _errors.EQX_ON_ERROR = before
