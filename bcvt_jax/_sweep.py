@@ -48,7 +48,6 @@ from ._params import (
 from ._pseudostatic import pseudostatic_speed_ratio
 from ._tables import read_csv_columns
 
-MODELS = ("dynamic", "pseudostatic")
 _LINKS = ("r1", "r2", "r3", "r4")
 _AXIS = "batch"
 # Default chunk per device: a dynamic point costs a steady-state solve, a
