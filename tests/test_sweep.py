@@ -28,11 +28,6 @@ def _python(code: str, devices: int = 1, env: dict | None = None, timeout: int =
     return out.stdout
 
 
-@pytest.fixture
-def no_cache(monkeypatch):
-    monkeypatch.setenv("BCVT_NO_CACHE", "1")
-
-
 # --- designs --------------------------------------------------------------------------
 
 
@@ -179,6 +174,7 @@ SHARDED_DYNAMIC = """
 """
 
 
+@pytest.mark.slow  # two compiles of the dynamic solver (~45 s on 2 cores)
 def test_dynamic_sweep_sharded_equals_one_device():
     r = json.loads(_python(SHARDED_DYNAMIC, devices=4).strip().splitlines()[-1])
     one = np.array(r["one"])
@@ -211,7 +207,7 @@ def test_second_call_compiles_nothing():
 # --- command line ----------------------------------------------------------------------
 
 
-def test_cli_grid_writes_table(tmp_path, no_cache, capsys):
+def test_cli_grid_writes_table(tmp_path, capsys):
     out = tmp_path / "map.csv"
     assert main(["sweep", "--grid", "r2=0.03:0.035:0.005", "--grid", "k_spring=20,30",
                  "--torque", "0,2.5", "--model", "pseudostatic", "--no-progress",
@@ -234,7 +230,7 @@ def test_cli_grid_writes_table(tmp_path, no_cache, capsys):
     (["--grid", "k_spring=20", "--torque=-1"], "--torque must list"),
     (["--grid", "k_spring=20", "--chunk-size", "0"], "chunk size"),
 ])
-def test_cli_bad_input_is_one_line_and_writes_nothing(tmp_path, no_cache, capsys, args, match):
+def test_cli_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, args, match):
     out = tmp_path / "t.csv"
     base = ["sweep", "--model", "pseudostatic", "--no-progress", "--out", str(out)]
     assert main(base + args) == 2
@@ -272,15 +268,16 @@ CACHED_RUN = """
     hits = []
     monitoring.register_event_listener(
         lambda ev, **kw: hits.append(ev) if ev == "/jax/compilation_cache/cache_hits" else None)
-    assert main(["sweep", "--grid", "k_spring=20,30", "--model", "pseudostatic",
-                 "--no-progress", "--out", sys.argv[1] if len(sys.argv) > 1 else "t.csv"]) == 0
+    sys.argv = ["bcvt", "sweep", "--grid", "k_spring=20,30", "--model", "pseudostatic",
+                "--no-progress", "--out", OUT]
+    assert main() == 0  # as the `bcvt` command runs it
     print("HITS", len(hits))
 """
 
 
-def test_persistent_cache_is_used_by_a_second_process(tmp_path):
+def test_persistent_cache_is_used_by_a_second_command(tmp_path):
     cache = tmp_path / "cache"
-    code = CACHED_RUN.replace('"t.csv"', repr(str(tmp_path / "t.csv")))
+    code = CACHED_RUN.replace("OUT", repr(str(tmp_path / "t.csv")))
     env = {"BCVT_NO_CACHE": "0", "BCVT_CACHE_DIR": str(cache),
            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
     first = _python(code, env=env)
@@ -310,13 +307,19 @@ def test_cache_makes_equinox_checks_cacheable_in_a_command(tmp_path, monkeypatch
     # JAX never writes a program with host callbacks to the persistent cache.
     monkeypatch.delenv("EQX_ON_ERROR", raising=False)
     assert "INSIDE False AFTER raise" in _python(NO_CALLBACKS)
+
+
+def test_main_called_from_python_leaves_jax_and_equinox_alone(tmp_path, monkeypatch):
+    import jax
     from equinox import _errors
 
     monkeypatch.setenv("BCVT_NO_CACHE", "0")
     monkeypatch.setenv("BCVT_CACHE_DIR", str(tmp_path / "xla"))
+    before = jax.config.jax_compilation_cache_dir
     assert main(["sweep", "--grid", "k_spring=20", "--model", "pseudostatic", "--no-progress",
                  "--out", str(tmp_path / "t.csv")]) == 0
-    assert _errors.EQX_ON_ERROR == "raise"  # main([...]) from Python leaves equinox alone
+    assert jax.config.jax_compilation_cache_dir == before
+    assert _errors.EQX_ON_ERROR == "raise"
 
 
 # --- notebook -------------------------------------------------------------------------

@@ -71,9 +71,13 @@ def _compilation_cache(args: argparse.Namespace, command_line: bool):
     shapes skips XLA compilation (JAX's persistent compilation cache). Off with
     ``--no-cache`` or ``BCVT_NO_CACHE=1``. Programs that compile in under 0.2 s
     are not kept, unless ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` says
-    otherwise. ``command_line``: ``bcvt`` is the process (not ``main([...])``
-    called from Python), so its runtime checks may be made cacheable."""
-    if args.no_cache or os.environ.get("BCVT_NO_CACHE", "0").strip() not in ("", "0"):
+    otherwise.
+
+    Only where ``bcvt`` is the process (``command_line``): ``main([...])`` called
+    from Python leaves the session's JAX and equinox settings alone.
+    """
+    off = args.no_cache or os.environ.get("BCVT_NO_CACHE", "0").strip() not in ("", "0")
+    if off or not command_line:
         yield
         return
     import jax
@@ -81,9 +85,6 @@ def _compilation_cache(args: argparse.Namespace, command_line: bool):
     jax.config.update("jax_compilation_cache_dir", str(compilation_cache_dir()))
     if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-    if not command_line:
-        yield
-        return
     with _checks_without_callbacks():
         yield
 
@@ -95,9 +96,8 @@ def _checks_without_callbacks():
     command runs with the cache on, they give NaN instead (equinox's
     ``EQX_ON_ERROR=nan``); solver failures still reach the user through the
     solvers' result flags (SolverError, or NaN in a sweep). An ``EQX_ON_ERROR``
-    set by the user wins. Only for a command-line process: equinox keeps the
-    traced checks in its jit cache, so the switch would outlive the command in
-    a Python session."""
+    set by the user wins. (Equinox keeps traced checks in its jit cache, so in a
+    Python session the switch would outlive the command.)"""
     from equinox import _errors
 
     if "EQX_ON_ERROR" in os.environ or not hasattr(_errors, "EQX_ON_ERROR"):
