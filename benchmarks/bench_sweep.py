@@ -4,9 +4,9 @@
    operating points on 1, 2 and 4 devices. On a CPU the devices are host
    devices (``--xla_force_host_platform_device_count``), each run in its own
    process since the count is fixed when JAX starts. Each run times a first
-   sweep (compile + run) and a second one with the same shapes (run only);
-   throughput is operating points per second of the second, and the speed-up
-   is against 1 device measured in the same invocation. On a machine with
+   sweep (compile + run), then ``--repeat`` more with the same shapes (run
+   only); throughput is operating points per second of the fastest repeat,
+   and the speed-up is against 1 device measured in the same invocation. On a machine with
    accelerators pass ``--platform gpu`` (devices 1, 2, 4 of those visible).
 2. Cache: the wall time of two identical ``bcvt`` calls in fresh processes
    sharing an empty persistent compilation cache; the second one loads the
@@ -56,14 +56,15 @@ def worker(args) -> None:
     grid = bj.grid_designs(_grid_axes(args.designs), bj.Params(n_units=args.units))
     rpm, torque = (np.asarray(x) for x in POINTS)
     times, results = [], []
-    for _ in range(2):
+    for _ in range(1 + args.repeat):
         t0 = time.perf_counter()
         res = bj.sweep(grid, rpm, torque, model=args.model, devices=devices)
         times.append(time.perf_counter() - t0)
         results.append(res.speed_ratio)
-    np.testing.assert_array_equal(results[0], results[1])
+    for r in results[1:]:
+        np.testing.assert_array_equal(r, results[0])
     print(json.dumps({"devices": len(devices), "points": int(results[0].size),
-                      "designs": grid.size, "first_s": times[0], "second_s": times[1],
+                      "designs": grid.size, "first_s": times[0], "second_s": min(times[1:]),
                       "failed": int(np.sum(~np.isfinite(results[0]))),
                       "checksum": float(np.nansum(results[0]))}))
 
@@ -74,7 +75,8 @@ def _run_worker(n: int, args) -> dict:
         env["JAX_PLATFORMS"] = "cpu"
         env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={n}"
     cmd = [sys.executable, __file__, "--worker", str(n), "--model", args.model,
-           "--designs", str(args.designs), "--units", str(args.units)]
+           "--designs", str(args.designs), "--units", str(args.units),
+           "--repeat", str(args.repeat)]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if out.returncode != 0:
         sys.exit(f"worker with {n} devices failed:\n{out.stderr[-2000:]}")
@@ -84,7 +86,7 @@ def _run_worker(n: int, args) -> dict:
 def throughput(args) -> None:
     print(f"sweep throughput, {args.model} model, n_units = {args.units}, platform "
           f"{args.platform}, 4 operating points per design")
-    print(f"{'devices':>8} {'designs':>8} {'points':>7} {'first [s]':>10} {'second [s]':>11} "
+    print(f"{'devices':>8} {'designs':>8} {'points':>7} {'first [s]':>10} {'repeat [s]':>11} "
           f"{'points/s':>10} {'speed-up':>9}")
     base = None
     checks = set()
@@ -132,6 +134,7 @@ def main() -> None:
     ap.add_argument("--devices", type=lambda s: [int(x) for x in s.split(",")],
                     default=[1, 2, 4])
     ap.add_argument("--platform", default="cpu")
+    ap.add_argument("--repeat", type=int, default=3, help="timed sweeps after the first")
     ap.add_argument("--no-cache-check", action="store_true")
     ap.add_argument("--cache-only", action="store_true", help="only the cache check")
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
