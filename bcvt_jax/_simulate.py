@@ -19,7 +19,7 @@ and brake sliding torque ``brake_torque`` [N m], which replaces
 
 ``opts`` (keyword-only, shared): ``ripple=0.0, ripple_order=1.0, phase=0.0``
 (crank drive, see :class:`~bcvt_jax._dynamics.Drive`), ``rtol=1e-7,
-atol=1e-8`` (solver tolerances), ``max_steps=100_000`` (per solve),
+atol=1e-6`` (solver tolerances; rad, rad/s), ``max_steps=100_000`` (per solve),
 ``warmup_cycles=12`` (cycles run from rest before the orbit is sought).
 
 Steady state is found directly: Newton shooting on the one-revolution map of
@@ -56,7 +56,7 @@ class Options(eqx.Module):
     """Solver settings (static: changing them recompiles)."""
 
     rtol: float = eqx.field(static=True, default=1e-7)
-    atol: float = eqx.field(static=True, default=1e-8)
+    atol: float = eqx.field(static=True, default=1e-6)
     max_steps: int = eqx.field(static=True, default=100_000)  # per solve
     checkpoints: int = eqx.field(static=True, default=1000)  # reverse-mode memory
     warmup_cycles: int = eqx.field(static=True, default=12)
