@@ -187,12 +187,18 @@ def _find_orbit(p, drive, o):
         res = jnp.max(jnp.abs(r) / scale)
         better = res < best[1]
         best = jax.tree.map(lambda a, b: jnp.where(better, a, b), (x, res, jac), best)
-        dx = jnp.linalg.solve(jac - jnp.eye(n), -r)
+        # damped least squares: a neutral direction (multiplier 1, e.g. an output
+        # coasting on saturated drag through a cycle without engagement) gets no step
+        a = jac - jnp.eye(n)
+        ata = a.T @ a
+        dx = -jnp.linalg.solve(ata + 1e-12 * jnp.trace(ata) * jnp.eye(n), a.T @ r)
         # damp steps much larger than the state's own size (far from the orbit)
         dx = dx * jnp.minimum(1.0, 0.5 / jnp.max(jnp.abs(dx) / scale))
-        bad = bad | ~jnp.all(jnp.isfinite(dx))
+        ok = jnp.all(jnp.isfinite(dx))
+        bad = bad | ~ok
         stalled = (res < o.accept_tol) & (res > 0.3 * res_prev)
-        return x + dx, res, best, i + 1, bad, stalled
+        # never hand a non-finite state to the solver (vmapped loops keep running)
+        return jnp.where(ok, x + dx, x), res, best, i + 1, bad, stalled
 
     best = (x0, jnp.asarray(jnp.inf), jnp.zeros((n, n)))
     init = (x0, jnp.asarray(jnp.inf), best, jnp.asarray(0), failed0, jnp.asarray(False))

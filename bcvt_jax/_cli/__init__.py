@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-SUBCOMMANDS = ("kinematics", "pseudostatic")
+SUBCOMMANDS = ("kinematics", "pseudostatic", "simulate")
 
 
 def build_parser() -> argparse.ArgumentParser:

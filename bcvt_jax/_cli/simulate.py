@@ -1,0 +1,180 @@
+"""``bcvt simulate``: steady-state speed ratio (and more) over a grid of operating points."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from .._errors import BcvtError
+from ._common import add_params_option, number_list, params_from_args, print_table, save_figure
+from ._common import write_csv
+
+COLUMNS = [
+    ("rpm", "crank speed [rev/min]"),
+    ("brake_torque", "brake sliding torque [N m]"),
+    ("speed_ratio", "output/crank rotation over a settled cycle [-]"),
+    ("window_speed_ratio", "the same over the last crank cycle of the run from rest [-]"),
+    ("settled", "1 if the periodic orbit is stable (else period-2/unsettled) [-]"),
+    ("multiplier", "largest Floquet multiplier modulus [-]"),
+    ("engage_angle", "crank angle where unit 1's clutch engages [deg]"),
+    ("release_angle", "crank angle where it releases [deg]"),
+    ("engaged_fraction", "fraction of a cycle unit 1 is engaged [-]"),
+    ("n_engagements", "engagements per cycle of unit 1 [-]"),
+    ("output_torque", "mean brake torque as it acts [N m]"),
+    ("link_force_max", "peak coupler force, unit 1 [N]"),
+    ("input_torque_mean", "mean crank torque [N m]"),
+    ("input_torque_max", "peak crank torque [N m]"),
+    ("bearing_load_o2", "peak crank-bearing load [N]"),
+    ("bearing_load_o4", "peak output-axis bearing load [N]"),
+    ("casing_force", "peak casing force [N]"),
+]
+
+
+def _point(text: str):
+    try:
+        rpm, torque = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not RPM,TORQUE like 450,0") from None
+    return rpm, torque
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "simulate",
+        help="dynamic simulation: steady speed ratio over rpm x brake torque",
+        description=(
+            "Simulate the dynamic model (sprag units on beam springs, smoothed one-way "
+            "clutches, Coulomb brake, bearing drag) at every rpm x brake torque. "
+            "speed_ratio is the settled periodic response (found by Newton shooting); "
+            "the run from rest over --duration gives window_speed_ratio. "
+            "Columns: " + ", ".join(f"{c} = {d}" for c, d in COLUMNS) + "."
+        ),
+    )
+    p.add_argument("--rpm", type=number_list, required=True,
+                   help="crank speeds [rev/min]: list 200,300 or range 200:600:50")
+    p.add_argument("--torque", type=number_list, default=np.array([0.0]),
+                   help="brake sliding torques [N m], list or range (default 0)")
+    p.add_argument("--units", type=int, default=None,
+                   help="number of sprag units at 360/N deg crank phase (default: params file)")
+    p.add_argument("--duration", type=float, default=3.0,
+                   help="length of the run from rest [s] (default 3, as on the rig)")
+    add_params_option(p)
+    p.add_argument("--out", metavar="FILE.csv", help="write the table here")
+    p.add_argument("--plot", metavar="FILE.png", nargs="?", const="",
+                   help="plot speed ratio vs input speed per brake torque "
+                        "(default file: --out with .png)")
+    p.add_argument("--trace", metavar="RPM,TORQUE", type=_point,
+                   help="also write time traces of this point over 3 steady cycles: "
+                        "a processed-log CSV (t,theta2,theta4,theta_out,link_force,"
+                        "output_torque) and a figure, next to --out as *_trace.*")
+    p.set_defaults(run=run)
+
+
+def _params(args):
+    p = params_from_args(args)
+    if args.units is not None:
+        if args.units < 1:
+            raise BcvtError(f"--units must be at least 1, got {args.units}")
+        p = p.replace(n_units=args.units)
+    return p
+
+
+def run(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from .._simulate import simulate
+
+    p = _params(args)
+    rpm, torque = np.asarray(args.rpm, float), np.asarray(args.torque, float)
+    if rpm.size == 0 or torque.size == 0:
+        raise BcvtError("--rpm and --torque need at least one value each")
+    if np.any(rpm <= 0):
+        raise BcvtError(f"--rpm values must be positive, got {rpm.min():g}")
+    if np.any(torque < 0):
+        raise BcvtError(f"--torque values must not be negative, got {torque.min():g}")
+    if not args.duration > 0:
+        raise BcvtError(f"--duration must be positive, got {args.duration:g} s")
+    rows = []
+    # one brake torque per call: same shape each time, so it compiles once
+    for tb in tqdm(torque, desc="brake torques", unit="torque", disable=None):
+        s = simulate(p, rpm, np.full_like(rpm, tb), duration=args.duration, n_samples=2)
+        for i in range(rpm.size):
+            rows.append([float(np.asarray(getattr(s, c))[i].reshape(-1)[0])
+                         for c, _ in COLUMNS])
+    rows = np.array(rows)
+    header = [c for c, _ in COLUMNS]
+    if args.out:
+        write_csv(args.out, header, rows)
+    print_table(header[:6], rows[:, :6])
+    unsettled = rows[:, 4] == 0
+    if unsettled.any():
+        print(f"note: {int(unsettled.sum())} point(s) have no stable period-1 orbit "
+              "(settled = 0): the response there is period-2 or not settled")
+    if args.plot is not None:
+        _plot(rows, _path(args.plot, args.out, ".png", "simulate.png"))
+    if args.trace:
+        _trace(p, args.trace, args.out)
+
+
+def _path(given: str, out: str | None, suffix: str, default: str) -> Path:
+    if given:
+        return Path(given)
+    return Path(out).with_suffix(suffix) if out else Path(default)
+
+
+def _plot(rows, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for tb in np.unique(rows[:, 1]):
+        m = rows[:, 1] == tb
+        ax.plot(rows[m, 0], rows[m, 2], "o-", label=f"{tb:g} N m")
+    ax.set_xlabel("input speed [rpm]")
+    ax.set_ylabel("speed ratio (output / input) [-]")
+    ax.set_title("Steady-state speed ratio")
+    ax.legend(title="brake torque")
+    ax.grid(alpha=0.3)
+    save_figure(fig, path)
+    plt.close(fig)
+    print(f"figure: {path}")
+
+
+def _trace(p, point, out: str | None) -> None:
+    import matplotlib.pyplot as plt
+
+    from .._simulate import steady_trace
+
+    rpm, tb = point
+    if rpm <= 0 or tb < 0:
+        raise BcvtError(f"--trace needs rpm > 0 and torque >= 0, got {rpm:g},{tb:g}")
+    ts = np.linspace(0.0, 3 * 60.0 / rpm, 1081)
+    tr = steady_trace(p, rpm, tb, ts)
+    th2 = np.degrees(np.asarray(tr.th2)[:, 0])
+    deg = np.degrees
+    table = np.column_stack([
+        ts, th2, deg(np.asarray(tr.ths)[:, 0]), deg(np.asarray(tr.tho)),
+        np.asarray(tr.link_force)[:, 0], np.asarray(tr.brake_torque),
+    ])
+    stem = Path(out).with_suffix("") if out else Path("simulate")
+    csv = stem.parent / f"{stem.name}_trace.csv"
+    write_csv(csv, ["t", "theta2", "theta4", "theta_out", "link_force", "output_torque"], table)
+
+    fig, axs = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    axs[0].plot(th2 - th2[0], deg(np.asarray(tr.th4k)[:, 0]), label="rigid clevis")
+    axs[0].plot(th2 - th2[0], deg(np.asarray(tr.ths)[:, 0]), label="sprag housing")
+    axs[0].set_ylabel("angle [deg]")
+    axs[0].legend()
+    axs[1].plot(th2 - th2[0], deg(np.asarray(tr.tho)), label="output angle")
+    axs[1].set_ylabel("output angle [deg]")
+    axs[2].plot(th2 - th2[0], np.asarray(tr.clutch_torque)[:, 0], label="sprag clutch")
+    axs[2].plot(th2 - th2[0], np.asarray(tr.brake_torque), label="brake")
+    axs[2].set_ylabel("torque [N m]")
+    axs[2].set_xlabel("crank rotation from cycle start [deg]")
+    axs[2].legend()
+    fig.suptitle(f"Steady cycles at {rpm:g} rpm, brake {tb:g} N m")
+    png = stem.parent / f"{stem.name}_trace.png"
+    save_figure(fig, png)
+    plt.close(fig)
+    print(f"trace: {csv}, {png}")
