@@ -14,7 +14,7 @@ import os
 import sys
 from pathlib import Path
 
-SUBCOMMANDS = ("kinematics", "pseudostatic", "design", "sweep")
+SUBCOMMANDS = ("kinematics", "pseudostatic", "simulate", "design", "sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:
