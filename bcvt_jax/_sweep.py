@@ -300,16 +300,19 @@ def chunk_plan(fn, template: Params, n_total: int, mesh: Mesh, model: str,
     """Chunk size (a multiple of the device count) for ``n_total`` pairs.
 
     ``chunk_size`` if given (rounded up to a multiple of the device count);
-    otherwise the whole batch, at most ``_CHUNK_PER_DEVICE[model]`` per device,
-    shrunk until the compiled chunk's per-device memory (arguments, outputs
-    and temporaries, from XLA's memory analysis) fits half the free memory.
+    otherwise the fewest chunks of at most ``_CHUNK_PER_DEVICE[model]`` pairs
+    per device, evened out so that padding stays below one pair per device
+    and chunk, then shrunk until the compiled chunk's per-device memory
+    (arguments, outputs and temporaries, from XLA's memory analysis) fits
+    half the free memory.
     """
     n_dev = mesh.devices.size
     if chunk_size is not None:
         if chunk_size < 1:
             raise ParameterError(f"chunk size must be at least 1, got {chunk_size}")
         return n_dev * math.ceil(chunk_size / n_dev)
-    per_dev = min(math.ceil(n_total / n_dev), _CHUNK_PER_DEVICE[model])
+    n_chunks = math.ceil(n_total / (n_dev * _CHUNK_PER_DEVICE[model]))
+    per_dev = math.ceil(n_total / (n_chunks * n_dev))
     budget = _device_budget(mesh)
     sharding = NamedSharding(mesh, P(_AXIS))
     while budget is not None and per_dev > 1:

@@ -66,7 +66,7 @@ def worker(args) -> None:
     print(json.dumps({"devices": len(devices), "points": int(results[0].size),
                       "designs": grid.size, "first_s": times[0], "second_s": min(times[1:]),
                       "failed": int(np.sum(~np.isfinite(results[0]))),
-                      "checksum": float(np.nansum(results[0]))}))
+                      "speed_ratio": results[0].tolist()}))
 
 
 def _run_worker(n: int, args) -> dict:
@@ -88,17 +88,21 @@ def throughput(args) -> None:
           f"{args.platform}, 4 operating points per design")
     print(f"{'devices':>8} {'designs':>8} {'points':>7} {'first [s]':>10} {'repeat [s]':>11} "
           f"{'points/s':>10} {'speed-up':>9}")
-    base = None
-    checks = set()
+    import numpy as np
+
+    base = first = None
+    worst = 0.0
     for n in args.devices:
         r = _run_worker(n, args)
         rate = r["points"] / r["second_s"]
         base = base or rate
-        checks.add(round(r["checksum"], 6))
+        ratio = np.array(r["speed_ratio"], dtype=float)
+        first = ratio if first is None else first
+        worst = max(worst, float(np.nanmax(np.abs(ratio / first - 1))))
         print(f"{n:>8} {r['designs']:>8} {r['points']:>7} {r['first_s']:>10.2f} "
               f"{r['second_s']:>11.3f} {rate:>10.1f} {rate / base:>8.2f}x"
               + (f"  ({r['failed']} failed)" if r["failed"] else ""))
-    print("results equal on all device counts:", "yes" if len(checks) == 1 else "NO")
+    print(f"largest relative difference from the first device count: {worst:.1e}")
 
 
 def cache(args) -> None:

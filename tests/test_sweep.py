@@ -124,6 +124,19 @@ def test_sweep_refuses_bad_points():
         bj.sweep(g, 300.0, 1.0, model="magic")
 
 
+def test_chunks_are_even_and_a_multiple_of_the_devices():
+    from bcvt_jax._sweep import _sharded, chunk_plan, device_mesh
+
+    mesh = device_mesh()
+    fn = _sharded("pseudostatic", (), mesh)
+    g = bj.grid_designs({"k_spring": [20.0]})
+    # 10000 pairs at most 8192 per device: two chunks of 5000, not 8192 + padding
+    assert chunk_plan(fn, g.params, 10_000, mesh, "pseudostatic") == 5000
+    assert chunk_plan(fn, g.params, 7, mesh, "pseudostatic", chunk_size=3) == 3
+    with pytest.raises(bj.ParameterError, match="chunk size"):
+        chunk_plan(fn, g.params, 7, mesh, "pseudostatic", chunk_size=0)
+
+
 SHARDED = """
     import json
     import jax, numpy as np
