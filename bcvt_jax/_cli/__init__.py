@@ -8,13 +8,13 @@ missing file) becomes one line on stderr and exit status 2.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib
 import os
 import sys
 from pathlib import Path
 
-SUBCOMMANDS = ("kinematics", "pseudostatic", "simulate", "design", "sweep")
+SUBCOMMANDS = ("kinematics", "pseudostatic", "simulate", "process", "synth", "fit", "design",
+               "sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,8 +37,8 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
-        with _compilation_cache(args, command_line=argv is None):
-            args.run(args)
+        _enable_compilation_cache(args, command_line=argv is None)
+        args.run(args)
     except BcvtError as e:
         print(f"bcvt: error: {e}", file=sys.stderr)
         return 2
@@ -65,46 +65,23 @@ def compilation_cache_dir() -> Path:
     return Path(root).expanduser() / "bcvt-jax" / "xla"
 
 
-@contextlib.contextmanager
-def _compilation_cache(args: argparse.Namespace, command_line: bool):
+def _enable_compilation_cache(args: argparse.Namespace, command_line: bool) -> None:
     """Keep compiled programs on disk so that the next ``bcvt`` call with the same
     shapes skips XLA compilation (JAX's persistent compilation cache). Off with
     ``--no-cache`` or ``BCVT_NO_CACHE=1``. Programs that compile in under 0.2 s
     are not kept, unless ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` says
-    otherwise.
+    otherwise. JAX never caches a program that calls back to Python; the
+    solvers' runtime checks are no such callbacks because bcvt_jax sets
+    ``EQX_ON_ERROR=nan``.
 
     Only where ``bcvt`` is the process (``command_line``): ``main([...])`` called
-    from Python leaves the session's JAX and equinox settings alone.
+    from Python leaves the session's JAX settings alone.
     """
     off = args.no_cache or os.environ.get("BCVT_NO_CACHE", "0").strip() not in ("", "0")
     if off or not command_line:
-        yield
         return
     import jax
 
     jax.config.update("jax_compilation_cache_dir", str(compilation_cache_dir()))
     if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-    with _checks_without_callbacks():
-        yield
-
-
-@contextlib.contextmanager
-def _checks_without_callbacks():
-    """JAX never caches a program that calls back to Python, and equinox's runtime
-    checks (``eqx.error_if``, inside diffrax and lineax) are such callbacks. While a
-    command runs with the cache on, they give NaN instead (equinox's
-    ``EQX_ON_ERROR=nan``); solver failures still reach the user through the
-    solvers' result flags (SolverError, or NaN in a sweep). An ``EQX_ON_ERROR``
-    set by the user wins. (Equinox keeps traced checks in its jit cache, so in a
-    Python session the switch would outlive the command.)"""
-    from equinox import _errors
-
-    if "EQX_ON_ERROR" in os.environ or not hasattr(_errors, "EQX_ON_ERROR"):
-        yield
-        return
-    before, _errors.EQX_ON_ERROR = _errors.EQX_ON_ERROR, "nan"
-    try:
-        yield
-    finally:
-        _errors.EQX_ON_ERROR = before
