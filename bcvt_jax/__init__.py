@@ -88,6 +88,14 @@ from ._synth import raw_from_traces as raw_from_traces  # noqa: E402
 from ._synth import rigid_traces as rigid_traces  # noqa: E402
 from ._synth import Traces as Traces  # noqa: E402
 from ._synth import write_raw as write_raw  # noqa: E402
+from ._sweep import DesignGrid as DesignGrid  # noqa: E402
+from ._sweep import device_mesh as device_mesh  # noqa: E402
+from ._sweep import grid_designs as grid_designs  # noqa: E402
+from ._sweep import init_distributed as init_distributed  # noqa: E402
+from ._sweep import read_designs as read_designs  # noqa: E402
+from ._sweep import stack_params as stack_params  # noqa: E402
+from ._sweep import sweep as sweep  # noqa: E402
+from ._sweep import SweepResult as SweepResult  # noqa: E402
 
 try:
     __version__ = importlib.metadata.version("bcvt-jax")
