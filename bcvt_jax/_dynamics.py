@@ -13,16 +13,21 @@ tho, wo]`` [rad, rad/s]. Time in s, torques in N m.
 
 Smoothed clutch (Leamy and Wasfy 2002): ``T = kappa * ramp(slip)``, with
 ``ramp(x) = eps log(1 + exp(x / eps))``, a soft ``max(0, x)`` of corner width
-``eps`` [rad/s]. Choice of defaults (``_params.py``): ``kappa_sprag =
-kappa_ground = 1e4 N m s/rad`` makes the slip while engaged ``T / kappa`` at
-most 0.7 mrad/s at the rig's 7 N m, which loses well under 0.1 % of the output
-advance per throw, while the stiffness ``kappa / J_eff ~ 1e7 /s`` costs an
-L-stable implicit solver (Kvaerno5 with full Newton) nothing extra;
-``sprag_eps = 1e-6 rad/s`` keeps the corner torque ``kappa * eps = 0.01 N m``
-far below the bearing drag (0.09 N m), so an overrunning clutch drags
-nothing and engagement is sharp; ``w_reg = 1e-4 rad/s`` (brake and bearing
-``tanh``) lets a braked output creep only ~1e-5 rad per throw. The defaults
-agree with the ideal clutch within 0.3 % in speed ratio (tests).
+``eps`` [rad/s]. Choice of defaults (``_params.py``), measured against the
+event-driven ideal-clutch reference (tests/test_simulate.py):
+
+- ``kappa_sprag = kappa_ground = 3e3 N m s/rad``: the slip while engaged,
+  ``T / kappa``, is at most 2.3 mrad/s at the rig's 7 N m, so the speed ratio
+  is within ~0.2 % of the ideal clutch on the seed grid (1e3: 0.4 %, 1e4:
+  0.04 %; the gap shrinks as kappa grows). The stiffness ``kappa / J_eff ~
+  3e6 /s`` costs an L-stable implicit solver (Kvaerno5, full Newton) little.
+- ``sprag_eps = 1e-4 rad/s`` and ``w_reg = 1e-3 rad/s`` (brake and bearing
+  ``tanh``): an overrunning clutch drags ``kappa eps exp(-|slip| / eps)``, nil
+  beyond a few mrad/s; a braked output creeps ~1e-5 rad per throw. Sharper
+  corners (eps 1e-6, w_reg 1e-4, kappa 1e4) agree with the ideal clutch no
+  better than this but make the solver's derivatives disagree with finite
+  differences by ~0.3 %, because the linearisation changes within the
+  solver's own tolerance; these widths keep gradients right to ~1e-5.
 """
 
 from __future__ import annotations

@@ -79,12 +79,12 @@ class Params(eqx.Module):
     k_spring: jnp.ndarray = _p(24.07)
     c_spring: jnp.ndarray = _p(0.00175)
     # Smoothed-clutch defaults (see _dynamics.py): slip while engaged T/kappa
-    # <= 0.7 mrad/s at 7 N m, corner torque kappa*eps = 0.01 N m << bearing drag,
-    # brake creep ~ w_reg; within 0.3 % of the ideal clutch, cheap for Kvaerno5.
-    kappa_sprag: jnp.ndarray = _p(1.0e4)
-    kappa_ground: jnp.ndarray = _p(1.0e4)
-    sprag_eps: jnp.ndarray = _p(1e-6)
-    w_reg: jnp.ndarray = _p(1e-4)
+    # <= 2.3 mrad/s at 7 N m (within ~0.2 % of the ideal clutch in speed ratio);
+    # corners smooth enough (eps, w_reg) for gradients that match finite differences.
+    kappa_sprag: jnp.ndarray = _p(3.0e3)
+    kappa_ground: jnp.ndarray = _p(3.0e3)
+    sprag_eps: jnp.ndarray = _p(1e-4)
+    w_reg: jnp.ndarray = _p(1e-3)
     brake_torque: jnp.ndarray = _p(0.0)
     bearing_tau0: jnp.ndarray = _p(0.09)
     bearing_tau_sat: jnp.ndarray = _p(0.1787)

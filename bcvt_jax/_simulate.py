@@ -313,7 +313,7 @@ def _run_jitted(fn, args, rpm, brake_torque, what):
     try:
         return fn(*args)
     except (jax.errors.JaxRuntimeError, eqx.EquinoxRuntimeError) as e:
-        if isinstance(rpm, jax.core.Tracer) or np.ndim(rpm) > 0:
+        if np.ndim(rpm) > 0:
             where = f"one of {np.size(rpm)} operating points"
         else:
             where = _point_text(rpm, brake_torque)
@@ -321,8 +321,17 @@ def _run_jitted(fn, args, rpm, brake_torque, what):
         raise SolverError(f"{what} failed at {where} ({cause}): {_HINT}") from None
 
 
+def _concrete(x, shape):
+    """Operating-point values for a message (NaN where they are traced)."""
+    try:
+        return np.broadcast_to(np.asarray(x, dtype=float), shape)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return np.full(shape, np.nan)
+
+
 def _point_text(rpm, brake_torque):
-    return f"{float(rpm):g} rpm, brake {float(brake_torque):g} N m"
+    r, b = float(_concrete(rpm, ())), float(_concrete(brake_torque, ()))
+    return f"{r:g} rpm, brake {b:g} N m"
 
 
 def _guard(value, failed, rpm, brake_torque, what):
@@ -331,8 +340,7 @@ def _guard(value, failed, rpm, brake_torque, what):
         return eqx.error_if(value, failed, f"bcvt: {what} failed (solver): {_HINT}")
     f = np.asarray(failed)
     if f.any():
-        r = np.broadcast_to(np.asarray(rpm, dtype=float), f.shape)
-        b = np.broadcast_to(np.asarray(brake_torque, dtype=float), f.shape)
+        r, b = _concrete(rpm, f.shape), _concrete(brake_torque, f.shape)
         i = np.argwhere(f)[0]
         i = tuple(i)
         raise SolverError(

@@ -1,0 +1,217 @@
+"""The dynamic simulation against independent checks: the event-driven
+hard-switching reference, the pseudo-static closed form, energy balance,
+finite differences and the seed's qualitative facts (MODEL.md section 2).
+
+One vmapped seed-grid solve (module fixture) serves several tests, so the
+suite compiles each solve only a few times.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import bcvt_jax._cli as cli
+from bcvt_jax import Params, SolverError, rocker_extremes, run_trace, simulate, steady_trace
+from bcvt_jax._dynamics import clevis, make_drive
+from reference.hard_switching import simulate_hard
+
+RPM = [200.0, 350.0, 600.0]
+TORQUE = [0.0, 2.5, 5.0, 7.0]
+SPC = 2000  # samples per steady cycle (energy integrals)
+
+
+@pytest.fixture(scope="module")
+def grid():
+    r, b = np.meshgrid(RPM, TORQUE, indexing="ij")
+    return simulate(Params(), r.ravel(), b.ravel(), duration=3.0, n_samples=2,
+                    samples_per_cycle=SPC)
+
+
+def _at(sim, field, rpm, tb):
+    i = np.flatnonzero((np.asarray(sim.rpm) == rpm) & (np.asarray(sim.brake_torque) == tb))[0]
+    return np.asarray(getattr(sim, field))[i]
+
+
+@pytest.fixture(scope="module")
+def reference_window():
+    """The reference's speed ratio over the last whole crank cycle of 3 s from rest."""
+    p = Params().to_dict()
+    out = {}
+    for rpm in RPM:
+        for tb in TORQUE:
+            out[rpm, tb] = simulate_hard(p, rpm, tb, 3.0, rtol=1e-9, atol=1e-11
+                                         ).cycle_speed_ratios()[-1]
+    return out
+
+
+def test_smoothed_model_agrees_with_hard_switching_reference(grid, reference_window):
+    rel = [_at(grid, "window_speed_ratio", r, b) / reference_window[r, b] - 1
+           for r in RPM for b in TORQUE]
+    assert len(rel) >= 12
+    assert np.max(np.abs(rel)) < 0.01, np.round(np.array(rel) * 100, 3)
+
+
+def test_gap_to_reference_shrinks_as_kappa_grows(grid, reference_window):
+    r, b = np.meshgrid(RPM, TORQUE, indexing="ij")
+    ref = np.array([reference_window[x, y] for x, y in zip(r.ravel(), b.ravel())])
+    gaps = []  # kappa grows with the corner torque kappa * eps held at the default's
+    for kappa in (1e3, None, 1e4):
+        if kappa is None:
+            ratio = np.asarray(grid.window_speed_ratio)
+        else:
+            p = Params(kappa_sprag=kappa, kappa_ground=kappa, sprag_eps=0.3 / kappa)
+            ratio = np.asarray(simulate(p, r.ravel(), b.ravel(), duration=3.0, n_samples=2,
+                                        samples_per_cycle=SPC).window_speed_ratio)
+        gaps.append(np.max(np.abs(ratio / ref - 1)))
+    assert gaps[0] > gaps[1] > gaps[2], gaps
+
+
+def test_reported_ratio_is_settled_not_the_3s_transient(grid):
+    # MODEL.md: 600 rpm / 7 N m settles at about 0.055 after ~200 cycles,
+    # while 3 s from rest still give about 0.045-0.05
+    steady = _at(grid, "speed_ratio", 600.0, 7.0)
+    window = _at(grid, "window_speed_ratio", 600.0, 7.0)
+    assert steady == pytest.approx(0.055, abs=0.0015)
+    assert window < 0.050
+    assert _at(grid, "settled", 600.0, 7.0)
+    # 350 rpm / 0 N m: 0.37 at steady state (checked with the reference in MODEL.md)
+
+
+@pytest.mark.slow
+def test_steady_ratio_matches_long_reference_run(grid):
+    h = simulate_hard(Params().to_dict(), 600.0, 7.0, 25.0, rtol=1e-8, atol=1e-10)
+    late = h.cycle_speed_ratios()[-5:]
+    assert np.ptp(late) < 1e-4  # the reference has settled too
+    assert _at(grid, "speed_ratio", 600.0, 7.0) == pytest.approx(late.mean(), rel=0.01)
+
+
+def test_seed_qualitative_facts(grid):
+    ratio = {(r, b): _at(grid, "speed_ratio", r, b) for r in RPM for b in TORQUE}
+    unloaded = [ratio[r, 0.0] for r in RPM]
+    assert np.all(np.diff(unloaded) > 0)  # grows with speed unloaded
+    assert unloaded[-1] > 4 * unloaded[0]  # ... strongly
+    for r in RPM:  # load lowers the ratio at every speed
+        assert all(ratio[r, a] > ratio[r, b] for a, b in zip(TORQUE, TORQUE[1:]))
+    rise = {b: ratio[600.0, b] - ratio[200.0, b] for b in TORQUE}
+    # load suppresses the inertial rise (in this model 2.5 N m only halves it
+    # at 600 rpm; 5 and 7 N m flatten it)
+    assert rise[2.5] < 0.6 * rise[0.0]
+    assert rise[5.0] < 0.5 * rise[2.5] and rise[7.0] < 0.1 * rise[0.0]
+    assert ratio[600.0, 7.0] < ratio[350.0, 7.0]  # at 7 N m it falls at high speed
+    # one engagement per cycle at steady state at 200 rpm (MODEL.md)
+    assert _at(grid, "n_engagements", 200.0, 0.0)[0] == 1
+
+
+def test_engagement_matches_reference_switches(grid):
+    # loaded at 200 rpm the response settles within a cycle or two
+    h = simulate_hard(Params().to_dict(), 200.0, 5.0, 3.0, rtol=1e-9, atol=1e-11)
+    last = [s for s in h.switches if s.t > 3.0 - 60 / 200.0 and s.unit == 0]
+    engage = [s.crank_deg for s in last if s.kind == "engage"]
+    release = [s.crank_deg for s in last if s.kind == "release"]
+    # engagement is sharp; the smoothed release (housing slower than the output)
+    # and the ideal one (clutch torque would turn negative) differ by a few degrees
+    assert _at(grid, "engage_angle", 200.0, 5.0)[0] == pytest.approx(engage[-1], abs=1.0)
+    assert _at(grid, "release_angle", 200.0, 5.0)[0] == pytest.approx(release[-1], abs=4.0)
+    ext = rocker_extremes(Params())
+    e = _at(grid, "engage_angle", 200.0, 5.0)[0]
+    assert math.degrees(ext.th2_bottom) < e < math.degrees(ext.th2_top)
+    f = _at(grid, "engaged_fraction", 200.0, 5.0)[0]
+    assert f == pytest.approx(((release[-1] - engage[-1]) % 360) / 360, abs=0.015)
+
+
+@pytest.mark.parametrize("point", [(350.0, 0.0), (200.0, 2.5), (600.0, 7.0)])
+def test_energy_balance_over_a_steady_cycle(grid, point):
+    """Crank work = brake + bearing + damping + clutch slip (+ stored energy change)."""
+    p = Params().replace(brake_torque=point[1])
+    i = np.flatnonzero((np.asarray(grid.rpm) == point[0])
+                       & (np.asarray(grid.brake_torque) == point[1]))[0]
+    c = jax.tree.map(lambda a: np.asarray(a)[i], grid.cycle)
+    drive = make_drive(point[0])
+    w4k = np.asarray(jax.vmap(lambda t: clevis(p, drive, t)[1])(jnp.asarray(c.t)))
+    trap = lambda y: float(np.trapezoid(y, c.t))  # noqa: E731
+    crank = trap(np.sum(c.spring_torque * w4k, axis=1))
+    losses = (trap(c.brake_torque * c.wo) + trap(c.bearing_torque * c.wo)
+              + trap(0.00175 * np.sum((w4k - c.ws) ** 2, axis=1))
+              + trap(np.sum(c.clutch_torque * (c.ws - c.wo[:, None]), axis=1))
+              + trap(c.ground_torque * -c.wo))
+
+    def stored(j):
+        defl = c.th4k[j] - c.ths[j]
+        return (0.5 * 24.07 * np.sum(defl**2) + 0.5 * 0.004371 * np.sum(c.ws[j] ** 2)
+                + 0.5 * 0.00161289 * c.wo[j] ** 2)
+
+    assert crank > 0
+    assert crank == pytest.approx(losses + stored(-1) - stored(0), rel=0.01)
+
+
+def test_low_speed_approaches_pseudo_static():
+    p = Params()
+    sim = simulate(p, [60.0, 60.0], [0.0, 2.5], n_samples=2)
+    swing = float(rocker_extremes(p).swing)
+    for j, tb in enumerate([0.0, 2.5]):
+        want = (swing - (tb + 0.09) / 24.07) / (2 * math.pi)
+        assert float(sim.speed_ratio[j]) == pytest.approx(want, rel=0.02)
+    assert want == pytest.approx(0.04118, abs=1e-5)
+
+
+def test_gradients_match_central_differences():
+    """grad of the steady speed ratio (implicit-function gradient through the
+    periodic orbit) against central differences, tight solver tolerances.
+
+    Central differences of an adaptive solve carry noise (~1e-10 in the ratio
+    from changing step sequences), so the steps are 1 % and the agreement
+    asked is 1e-3 (measured: 1e-5 .. 5e-4)."""
+    from bcvt_jax import steady_speed_ratio
+
+    p = Params()
+    kw = dict(rtol=1e-9, atol=1e-8, newton_tol=1e-13)
+    names = ["k_spring", "c_spring", "bearing_tau0", "r2"]
+
+    def f(v):
+        return steady_speed_ratio(p.replace(**dict(zip(names, v[:4]))), 400.0, v[4], **kw)
+
+    v0 = jnp.array([float(getattr(p, n)) for n in names] + [2.5])
+    g = np.asarray(jax.grad(f)(v0))
+    h = 1e-2 * np.asarray(v0)
+    vals = np.asarray(jax.vmap(f)(jnp.concatenate([v0 + jnp.diag(h), v0 - jnp.diag(h)])))
+    fd = (vals[:5] - vals[5:]) / (2 * h)
+    np.testing.assert_allclose(g, fd, rtol=1e-3)
+
+
+@pytest.mark.slow
+def test_steady_trace_is_vmappable_and_periodic(grid):
+    T = 60.0 / 350.0
+    ts = jnp.linspace(0.0, 2 * T, 9)
+    tr = jax.vmap(lambda b: steady_trace(Params(), 350.0, b, ts))(jnp.array([0.0, 2.5]))
+    assert tr.tho.shape == (2, 9)
+    for j, b in enumerate([0.0, 2.5]):
+        ratio = _at(grid, "speed_ratio", 350.0, b)
+        assert float(tr.tho[j, 4]) == pytest.approx(2 * math.pi * ratio, rel=1e-5)
+        assert float(tr.tho[j, 8]) == pytest.approx(4 * math.pi * ratio, rel=1e-5)
+        np.testing.assert_allclose(tr.ws[j, 8], tr.ws[j, 0], atol=1e-4)
+
+
+def test_solver_failure_names_the_operating_point():
+    with pytest.raises(SolverError, match="300 rpm, brake 2.5 N m"):
+        run_trace(Params(), 300.0, 2.5, jnp.linspace(0.0, 0.2, 3), max_steps=5)
+
+
+def test_cli_writes_table_plot_and_trace(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(cli, "SUBCOMMANDS", ("simulate",))  # other subcommands live elsewhere
+    out = tmp_path / "table.csv"
+    assert cli.main(["simulate", "--rpm", "60,200", "--torque", "0", "--out", str(out),
+                     "--plot", "--trace", "200,0"]) == 0
+    rows = out.read_text().splitlines()
+    assert rows[0].startswith("rpm,brake_torque,speed_ratio,")
+    table = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert table.shape[0] == 2 and table[1, 0] == 200.0
+    assert out.with_suffix(".png").stat().st_size > 0
+    trace = (tmp_path / "table_trace.csv").read_text().splitlines()
+    assert trace[0] == "t,theta2,theta4,theta_out,link_force,output_torque"
+    assert cli.main(["simulate", "--rpm", "200,-5", "--out", str(tmp_path / "x.csv")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["bcvt: error: --rpm values must be positive, got -5"]
+    assert not (tmp_path / "x.csv").exists()
