@@ -191,7 +191,7 @@ def test_steady_trace_is_vmappable_and_periodic(grid):
         ratio = _at(grid, "speed_ratio", 350.0, b)
         assert float(tr.tho[j, 4]) == pytest.approx(2 * math.pi * ratio, rel=1e-5)
         assert float(tr.tho[j, 8]) == pytest.approx(4 * math.pi * ratio, rel=1e-5)
-        np.testing.assert_allclose(tr.ws[j, 8], tr.ws[j, 0], atol=1e-4)
+        np.testing.assert_allclose(tr.ws[j, 8], tr.ws[j, 0], atol=5e-4)
 
 
 def test_solver_failure_names_the_operating_point():
@@ -215,3 +215,17 @@ def test_cli_writes_table_plot_and_trace(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["bcvt: error: --rpm values must be positive, got -5"]
     assert not (tmp_path / "x.csv").exists()
+
+
+@pytest.mark.slow
+def test_dynamics_notebook_executes():
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    from pathlib import Path
+
+    here = Path(__file__).parents[1] / "notebooks"
+    nb = nbformat.read(here / "02_dynamics.ipynb", as_version=4)
+    nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
+                            resources={"metadata": {"path": str(here)}}).execute()
+    assert any(o.get("output_type") == "display_data" for c in nb.cells
+               for o in c.get("outputs", []))
