@@ -45,7 +45,7 @@ from diffrax._root_finder import with_stepsize_controller_tols
 
 from ._dynamics import Drive, clevis, make_drive, rest_state, split_state, torques, vector_field
 from ._errors import SolverError
-from ._kinematics import rocker_extremes
+from ._kinematics import coupler_angle, rocker_extremes
 from ._params import Params
 
 _SOLVER = dfx.Kvaerno5(root_finder=with_stepsize_controller_tols(optx.Newton)())
@@ -356,7 +356,7 @@ def _guard(value, failed, rpm, brake_torque, what):
 @functools.partial(jax.jit, static_argnames=("o",))
 def _ratio_jit(params, rpm, brake_torque, drive_opts, o):
     p, drive = _operating_point(params, rpm, brake_torque, drive_opts)
-    r, orbit, failed = _raw_ratio(p, drive, o)
+    r, _, failed = _raw_ratio(p, drive, o)
     return r, failed
 
 
@@ -499,14 +499,10 @@ def engagement(p: Params, tr: Trace):
     )
 
 
-def bearing_loads(p: Params, drive: Drive, tr: Trace):
+def bearing_loads(p: Params, tr: Trace):
     """Radial loads [N] at every sample, shape (N,): crank bearing O2, output-axis
     bearing O4, and their vector sum (the casing force)."""
-    th2 = tr.th2
-    th4 = tr.th4k
-    from ._kinematics import coupler_angle
-
-    th3 = coupler_angle(p, th2, th4)
+    th3 = coupler_angle(p, tr.th2, tr.th4k)
     u3 = jnp.stack([jnp.cos(th3), jnp.sin(th3)], axis=-1)  # (N, n, 2)
     f = tr.link_force[..., None] * u3  # coupler force on each clevis
     dws = (tr.spring_torque - tr.clutch_torque) / p.J_sprag
@@ -538,7 +534,7 @@ def _point(p, drive, o, duration, n_samples, samples_per_cycle, steady):
     yc, failed_c = _solve(p, drive, _to_state(p, drive, orbit.x, 0.0), 0.0, T, tc, o)
     cyc = _make_trace(p, drive, tc, yc)
     eng = engagement(p, cyc)
-    o2, o4, casing = bearing_loads(p, drive, cyc)
+    o2, o4, casing = bearing_loads(p, cyc)
     total_in = jnp.sum(cyc.input_torque[:-1], axis=-1)
     out.update(
         speed_ratio=cyc.tho[-1] / (2 * jnp.pi),

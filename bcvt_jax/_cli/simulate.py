@@ -8,8 +8,14 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import BcvtError
-from ._common import add_params_option, number_list, params_from_args, print_table, save_figure
-from ._common import write_csv
+from ._common import (
+    add_params_option,
+    number_list,
+    params_from_args,
+    print_table,
+    save_figure,
+    write_csv,
+)
 
 COLUMNS = [
     ("rpm", "crank speed [rev/min]"),
