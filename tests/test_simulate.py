@@ -184,10 +184,13 @@ def test_steady_trace_is_vmappable_and_periodic(grid):
     ts = jnp.linspace(0.0, 2 * T, 9)
     tr = jax.vmap(lambda b: steady_trace(Params(), 350.0, b, ts))(jnp.array([0.0, 2.5]))
     assert tr.tho.shape == (2, 9)
+    # each call finds the orbit afresh; Newton stops at a residual of ~1e-5, which
+    # at a multiplier of 0.95 leaves ~1e-4 between two calls
     for j, b in enumerate([0.0, 2.5]):
         ratio = _at(grid, "speed_ratio", 350.0, b)
-        assert float(tr.tho[j, 4]) == pytest.approx(2 * math.pi * ratio, rel=1e-5)
-        assert float(tr.tho[j, 8]) == pytest.approx(4 * math.pi * ratio, rel=1e-5)
+        assert float(tr.tho[j, 4]) == pytest.approx(2 * math.pi * ratio, rel=3e-4)
+        assert float(tr.tho[j, 8]) == pytest.approx(4 * math.pi * ratio, rel=3e-4)
+        assert float(tr.tho[j, 8]) == pytest.approx(2 * float(tr.tho[j, 4]), rel=1e-5)
         np.testing.assert_allclose(tr.ws[j, 8], tr.ws[j, 0], atol=5e-4)
 
 
