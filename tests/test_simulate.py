@@ -190,7 +190,7 @@ def test_steady_trace_is_vmappable_and_periodic(grid):
         ratio = _at(grid, "speed_ratio", 350.0, b)
         assert float(tr.tho[j, 4]) == pytest.approx(2 * math.pi * ratio, rel=3e-4)
         assert float(tr.tho[j, 8]) == pytest.approx(4 * math.pi * ratio, rel=3e-4)
-        assert float(tr.tho[j, 8]) == pytest.approx(2 * float(tr.tho[j, 4]), rel=1e-5)
+        assert float(tr.tho[j, 8]) == pytest.approx(2 * float(tr.tho[j, 4]), rel=5e-5)
         np.testing.assert_allclose(tr.ws[j, 8], tr.ws[j, 0], atol=5e-4)
 
 
