@@ -7,6 +7,10 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((Path(__file__).parents[1] / "notebooks").glob("*.ipynb"))
+# Text some notebooks must print: the walk-through reached its point.
+EXPECT = {
+    "05_rig_logs.ipynb": ["3 cycles: 400.00 rpm", "warning:", "error:"],
+}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
@@ -14,3 +18,9 @@ def test_notebook_executes(path):
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3",
                    resources={"metadata": {"path": str(path.parent)}}).execute()
+    images = [o for c in nb.cells for o in c.get("outputs", [])
+              if "image/png" in o.get("data", {})]
+    assert images, f"{path.name} drew no figure"
+    text = "".join(o.get("text", "") for c in nb.cells for o in c.get("outputs", []))
+    for snippet in EXPECT.get(path.name, []):
+        assert snippet in text, f"{path.name} did not print {snippet!r}"

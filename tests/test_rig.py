@@ -411,17 +411,6 @@ def test_cli_process_messages(data_lines, tmp_path, capsys, monkeypatch):
     assert "not found" in capsys.readouterr().err
 
 
-def test_notebook_05_runs():
-    import nbclient
-    import nbformat
-
-    nb = nbformat.read(ROOT / "notebooks" / "05_rig_logs.ipynb", as_version=4)
-    nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
-                            resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
-    text = "".join(o.get("text", "") for c in nb.cells for o in c.get("outputs", []))
-    assert "3 cycles: 400.00 rpm" in text and "warning:" in text and "error:" in text
-
-
 def _flip_many(cells):
     for i in _quiet_rows(cells, (5, 6), range(100, len(cells) - 100, 400)):
         cells[i][5], cells[i][6] = (f"{-float(cells[i][c]):.2f}" for c in (5, 6))

@@ -215,17 +215,3 @@ def test_cli_writes_table_plot_and_trace(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["bcvt: error: --rpm values must be positive, got -5"]
     assert not (tmp_path / "x.csv").exists()
-
-
-@pytest.mark.slow
-def test_dynamics_notebook_executes():
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    from pathlib import Path
-
-    here = Path(__file__).parents[1] / "notebooks"
-    nb = nbformat.read(here / "02_dynamics.ipynb", as_version=4)
-    nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
-                            resources={"metadata": {"path": str(here)}}).execute()
-    assert any(o.get("output_type") == "display_data" for c in nb.cells
-               for o in c.get("outputs", []))

@@ -311,16 +311,3 @@ def test_main_called_from_python_leaves_jax_alone(tmp_path, monkeypatch):
     assert main(["sweep", "--grid", "k_spring=20", "--model", "pseudostatic", "--no-progress",
                  "--out", str(tmp_path / "t.csv")]) == 0
     assert jax.config.jax_compilation_cache_dir == before
-
-
-# --- notebook -------------------------------------------------------------------------
-
-
-def test_design_space_notebook_executes():
-    import nbformat
-    from nbclient import NotebookClient
-
-    path = ROOT / "notebooks" / "06_design_space.ipynb"
-    nb = nbformat.read(path, as_version=4)
-    NotebookClient(nb, timeout=300, kernel_name="python3",
-                   resources={"metadata": {"path": str(path.parent)}}).execute()
