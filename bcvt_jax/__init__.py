@@ -18,12 +18,12 @@ import jax  # noqa: E402
 # through the solver need double precision.
 jax.config.update("jax_enable_x64", True)
 
-from ._design import constraint_margins as constraint_margins  # noqa: E402
 from ._design import Constraints as Constraints  # noqa: E402
-from ._design import design as design  # noqa: E402
 from ._design import DesignResult as DesignResult  # noqa: E402
-from ._design import read_target as read_target  # noqa: E402
 from ._design import Target as Target  # noqa: E402
+from ._design import constraint_margins as constraint_margins  # noqa: E402
+from ._design import design as design  # noqa: E402
+from ._design import read_target as read_target  # noqa: E402
 from ._dynamics import Drive as Drive  # noqa: E402
 from ._errors import BcvtError as BcvtError  # noqa: E402
 from ._errors import FitError as FitError  # noqa: E402
@@ -31,9 +31,9 @@ from ._errors import LinkageError as LinkageError  # noqa: E402
 from ._errors import LogFormatError as LogFormatError  # noqa: E402
 from ._errors import ParameterError as ParameterError  # noqa: E402
 from ._errors import SolverError as SolverError  # noqa: E402
-from ._kinematics import coupler_angle as coupler_angle  # noqa: E402
 from ._kinematics import Extremes as Extremes  # noqa: E402
 from ._kinematics import FourBar as FourBar  # noqa: E402
+from ._kinematics import coupler_angle as coupler_angle  # noqa: E402
 from ._kinematics import fourbar as fourbar  # noqa: E402
 from ._kinematics import grashof_class as grashof_class  # noqa: E402
 from ._kinematics import joint_positions as joint_positions  # noqa: E402
@@ -42,10 +42,10 @@ from ._kinematics import mean_positive_k24 as mean_positive_k24  # noqa: E402
 from ._kinematics import rocker_angle as rocker_angle  # noqa: E402
 from ._kinematics import rocker_extremes as rocker_extremes  # noqa: E402
 from ._kinematics import singular_crank_angles as singular_crank_angles  # noqa: E402
-from ._params import check_linkage as check_linkage  # noqa: E402
-from ._params import load_params as load_params  # noqa: E402
 from ._params import PARAMETER_NAMES as PARAMETER_NAMES  # noqa: E402
 from ._params import Params as Params  # noqa: E402
+from ._params import check_linkage as check_linkage  # noqa: E402
+from ._params import load_params as load_params  # noqa: E402
 from ._params import params_from_dict as params_from_dict  # noqa: E402
 from ._params import read_parameter_file as read_parameter_file  # noqa: E402
 from ._params import save_params as save_params  # noqa: E402
@@ -60,42 +60,42 @@ from ._pseudostatic import input_torque as input_torque  # noqa: E402
 from ._pseudostatic import mechanical_advantage as mechanical_advantage  # noqa: E402
 from ._pseudostatic import pseudostatic_speed_ratio as pseudostatic_speed_ratio  # noqa: E402
 from ._pseudostatic import torque_demand as torque_demand  # noqa: E402
+from ._rig_process import ProcessedLog as ProcessedLog  # noqa: E402
 from ._rig_process import plot_cycles as plot_cycles  # noqa: E402
 from ._rig_process import process_traces as process_traces  # noqa: E402
-from ._rig_process import ProcessedLog as ProcessedLog  # noqa: E402
 from ._rig_process import read_log as read_log  # noqa: E402
 from ._rig_process import write_processed as write_processed  # noqa: E402
-from ._rig_read import decode_raw as decode_raw  # noqa: E402
-from ._rig_read import load_rig as load_rig  # noqa: E402
 from ._rig_read import RawTraces as RawTraces  # noqa: E402
-from ._rig_read import read_raw as read_raw  # noqa: E402
-from ._rig_read import rig_calibration as rig_calibration  # noqa: E402
 from ._rig_read import RigCalibration as RigCalibration  # noqa: E402
 from ._rig_read import RigLogWarning as RigLogWarning  # noqa: E402
+from ._rig_read import decode_raw as decode_raw  # noqa: E402
+from ._rig_read import load_rig as load_rig  # noqa: E402
+from ._rig_read import read_raw as read_raw  # noqa: E402
+from ._rig_read import rig_calibration as rig_calibration  # noqa: E402
 from ._simulate import Orbit as Orbit  # noqa: E402
+from ._simulate import Simulation as Simulation  # noqa: E402
+from ._simulate import Trace as Trace  # noqa: E402
 from ._simulate import periodic_state as periodic_state  # noqa: E402
 from ._simulate import run_trace as run_trace  # noqa: E402
 from ._simulate import simulate as simulate  # noqa: E402
-from ._simulate import Simulation as Simulation  # noqa: E402
 from ._simulate import steady_speed_ratio as steady_speed_ratio  # noqa: E402
 from ._simulate import steady_trace as steady_trace  # noqa: E402
-from ._simulate import Trace as Trace  # noqa: E402
 from ._spring import beam_stress as beam_stress  # noqa: E402
 from ._spring import spring_deflection as spring_deflection  # noqa: E402
 from ._spring import spring_torque as spring_torque  # noqa: E402
-from ._synth import make_traces as make_traces  # noqa: E402
-from ._synth import raw_from_traces as raw_from_traces  # noqa: E402
-from ._synth import rigid_traces as rigid_traces  # noqa: E402
-from ._synth import Traces as Traces  # noqa: E402
-from ._synth import write_raw as write_raw  # noqa: E402
 from ._sweep import DesignGrid as DesignGrid  # noqa: E402
+from ._sweep import SweepResult as SweepResult  # noqa: E402
 from ._sweep import device_mesh as device_mesh  # noqa: E402
 from ._sweep import grid_designs as grid_designs  # noqa: E402
 from ._sweep import init_distributed as init_distributed  # noqa: E402
 from ._sweep import read_designs as read_designs  # noqa: E402
 from ._sweep import stack_params as stack_params  # noqa: E402
 from ._sweep import sweep as sweep  # noqa: E402
-from ._sweep import SweepResult as SweepResult  # noqa: E402
+from ._synth import Traces as Traces  # noqa: E402
+from ._synth import make_traces as make_traces  # noqa: E402
+from ._synth import raw_from_traces as raw_from_traces  # noqa: E402
+from ._synth import rigid_traces as rigid_traces  # noqa: E402
+from ._synth import write_raw as write_raw  # noqa: E402
 
 try:
     __version__ = importlib.metadata.version("bcvt-jax")

@@ -75,7 +75,8 @@ class Constraints:
         known = {f.name for f in dataclasses.fields(cls)}
         for k, v in table.items():
             if k not in known:
-                raise ParameterError(f"unknown constraint {k!r} (known: {', '.join(sorted(known))})")
+                raise ParameterError(
+                    f"unknown constraint {k!r} (known: {', '.join(sorted(known))})")
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ParameterError(f"constraint {k!r} must be a number, got {v!r}")
         c = cls(**{k: float(v) for k, v in table.items()})
@@ -219,8 +220,8 @@ def design(
     y_best = None
     for weight in (1e2, 1e4, 1e6):
         problem = _Problem(fs=fs, start=start, target=target, y_start=y_start,
-                           weight=jnp.asarray(weight), scale=jnp.asarray(scale), constraints=constraints,
-                           model=model)
+                           weight=jnp.asarray(weight), scale=jnp.asarray(scale),
+                           constraints=constraints, model=model)
         res = least_squares(
             _residuals, y0, problem, max_steps=max_steps,
             describe=lambda y: fs.describe(fs.to_params(start, y)),

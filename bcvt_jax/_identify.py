@@ -255,6 +255,7 @@ def _summarise(fs: FreeSet, start: Params, pb: _Problem, y, loss: float, steps: 
     meat = score.T @ score * n_logs / max(n_logs - 1, 1)
     cov_rel = a_inv @ meat @ a_inv
     d = np.sqrt(np.maximum(np.diag(cov_rel), 1e-300))
+    d = np.where(np.isfinite(d), d, np.inf)  # a direction no log moves: unbounded error
     stderr = d * np.abs(x)
     corr = cov_rel / np.outer(d, d)
     weak = {k for k, e in zip(fs.names, d) if e > 0.5}  # relative standard error > 50 %

@@ -108,7 +108,8 @@ def fit_figure(data, model, *, max_logs: int = 6):
     x_label = "time in cycle [s]" if data.window == "steady" else "time [s]"
     for i in range(n):
         ts = np.asarray(data.ts[i])
-        title = f"{data.names[i]}: {float(data.rpm[i]):.0f} rpm, {float(data.brake_torque[i]):.2f} N m"
+        title = (f"{data.names[i]}: {float(data.rpm[i]):.0f} rpm, "
+                 f"{float(data.brake_torque[i]):.2f} N m")
         for ax, meas, sim, label in [
             (axes[i, 0], data.omega_out[i], wo[i], "output speed [rad/s]"),
             (axes[i, 1], np.degrees(data.theta_out[i]), np.degrees(tho[i]), "output angle [deg]"),

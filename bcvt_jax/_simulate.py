@@ -385,8 +385,8 @@ def steady_trace(params: Params, rpm, brake_torque, ts, **opts) -> Trace:
     t = 0 at the start of a steady crank cycle (unit 0 at crank angle ``phase``);
     ``tho`` starts at 0 there. For trace-based fitting; grad/vmap safe."""
     drive_opts, o = _split_opts(dict(opts))
-    tr, failed = _run_jitted(_steady_trace_jit, (params, _f(rpm), _f(brake_torque), ts, drive_opts, o),
-                             rpm, brake_torque, "steady_trace")
+    args = (params, _f(rpm), _f(brake_torque), ts, drive_opts, o)
+    tr, failed = _run_jitted(_steady_trace_jit, args, rpm, brake_torque, "steady_trace")
     return _guard(tr, failed, rpm, brake_torque, "steady_trace")
 
 
@@ -400,8 +400,8 @@ def run_trace(params: Params, rpm, brake_torque, ts, *, y0=None, **opts) -> Trac
     """Time series from rest (MODEL.md section 2) or from state ``y0`` at times
     ``ts`` [s] (increasing, ts[0] >= 0). State layout: see ``_dynamics``."""
     drive_opts, o = _split_opts(dict(opts))
-    tr, failed = _run_jitted(_run_trace_jit, (params, _f(rpm), _f(brake_torque), ts, y0, drive_opts, o),
-                             rpm, brake_torque, "run_trace")
+    args = (params, _f(rpm), _f(brake_torque), ts, y0, drive_opts, o)
+    tr, failed = _run_jitted(_run_trace_jit, args, rpm, brake_torque, "run_trace")
     return _guard(tr, failed, rpm, brake_torque, "run_trace")
 
 

@@ -9,9 +9,9 @@ import math
 
 import numpy as np
 import pytest
+from reference.hard_switching import rigid_clevis, simulate_hard
 
 from bcvt_jax import Params
-from reference.hard_switching import rigid_clevis, simulate_hard
 
 P = Params().to_dict()
 
