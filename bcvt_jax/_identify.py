@@ -241,7 +241,8 @@ def _summarise(fs: FreeSet, start: Params, pb: _Problem, y, loss: float, steps: 
     """Standard errors by the cluster-robust (sandwich) covariance, one cluster
     per log: residuals within a log are correlated (model and sensor errors
     persist over a cycle), between logs they are independent. The plain
-    ``s^2 (J^T J)^-1`` would understate the errors many times over."""
+    ``s^2 (J^T J)^-1`` would understate the errors many times over. Errors
+    common to every log (a bias of the processing) are not covered."""
     p = fs.to_params(start, y)
     jac = np.asarray(jax.jacfwd(_residuals)(y, pb))
     r = np.asarray(_residuals(y, pb))
