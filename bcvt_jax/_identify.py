@@ -249,14 +249,17 @@ def _summarise(fs: FreeSet, start: Params, pb: _Problem, y, loss: float, steps: 
     x = np.array([float(getattr(p, k)) for k in fs.names])
     rel = jac / np.asarray(fs.dx_dy(y))[None, :] * x[None, :]  # d residual / d log(value)
     u, s, vt = np.linalg.svd(rel, full_matrices=False)
-    a_inv = (vt.T / np.maximum(s, 1e-300) ** 2) @ vt  # (J^T J)^-1, relative coordinates
+    keep = s > 1e-10 * s[0]  # directions no log moves are left out of the inverse
+    inv_s2 = np.where(keep, 1.0 / np.where(keep, s, 1.0) ** 2, 0.0)
+    a_inv = (vt.T * inv_s2) @ vt  # pseudo-inverse of J^T J, relative coordinates
     groups = _log_of_residual(pb.data)
     n_logs = len(pb.data.names)
     score = np.stack([rel[groups == g].T @ r[groups == g] for g in range(n_logs)])
     meat = score.T @ score * n_logs / max(n_logs - 1, 1)
     cov_rel = a_inv @ meat @ a_inv
     d = np.sqrt(np.maximum(np.diag(cov_rel), 1e-300))
-    d = np.where(np.isfinite(d), d, np.inf)  # a direction no log moves: unbounded error
+    if not keep.all():  # a direction no log moves: unbounded error for its parameters
+        d = np.where(np.abs(vt[~keep]).max(axis=0) > 0.3, np.inf, d)
     stderr = d * np.abs(x)
     corr = cov_rel / np.outer(d, d)
     weak = {k for k, e in zip(fs.names, d) if e > 0.5}  # relative standard error > 50 %
