@@ -76,11 +76,16 @@ def figure_path(args: argparse.Namespace) -> Path | None:
     return None
 
 
-def add_output_options(parser: argparse.ArgumentParser, what: str) -> None:
-    parser.add_argument("--out", metavar="FILE.csv", help=f"write the {what} table here")
+def add_figure_options(parser: argparse.ArgumentParser) -> None:
+    """``--figure`` and ``--no-figure``; resolve them with :func:`figure_path`."""
     parser.add_argument("--figure", metavar="FILE.png",
                         help="write the figure here (default: next to --out, as .png)")
     parser.add_argument("--no-figure", action="store_true", help="do not draw the figure")
+
+
+def add_output_options(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument("--out", metavar="FILE.csv", help=f"write the {what} table here")
+    add_figure_options(parser)
 
 
 def require(cond: bool, message: str) -> None:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from . import _common
 
 
@@ -33,9 +31,7 @@ def add_parser(sub) -> None:
                    help="accepted RMS error as a fraction of the target's range (default 0.02)")
     p.add_argument("--constraint", action="append", default=[], metavar="NAME=VALUE",
                    help="override a constraint limit, e.g. transmission_angle_min_deg=45")
-    p.add_argument("--figure", metavar="FILE.png",
-                   help="figure of target vs achieved (default: next to --out, as .png)")
-    p.add_argument("--no-figure", action="store_true", help="do not draw the figure")
+    _common.add_figure_options(p)
     p.set_defaults(run=run)
 
 
@@ -86,8 +82,8 @@ def run(args) -> None:
     print(f"RMS error {100 * result.rms_error:.2f} % of the target's range; binding: "
           f"{', '.join(result.binding) or 'none'}")
     print(f"wrote {args.out}")
-    if not args.no_figure:
-        fig_path = Path(args.figure) if args.figure else Path(args.out).with_suffix(".png")
+    fig_path = _common.figure_path(args)
+    if fig_path:
         _common.save_figure(design_figure(target, result.achieved, result.params, start),
                             fig_path)
         print(f"wrote {fig_path}")

@@ -30,9 +30,7 @@ def add_parser(sub) -> None:
     p.add_argument("--max-steps", type=int, default=40, help="solver steps (default 40)")
     p.add_argument("--points", type=int, default=100,
                    help="samples per log compared with the model (default 100)")
-    p.add_argument("--figure", metavar="FILE.png",
-                   help="report figure (default: next to --out, as .png)")
-    p.add_argument("--no-figure", action="store_true", help="do not draw the figure")
+    _common.add_figure_options(p)
     p.set_defaults(run=run)
 
 
@@ -79,8 +77,8 @@ def run(args) -> None:
               "(standard error over 50 % or a near-singular Jacobian); add logs that excite "
               "them (unloaded runs for bearing drag, run-ups from rest for damping) or fix them")
     print(f"wrote {args.out}")
-    if not args.no_figure:
-        fig_path = Path(args.figure) if args.figure else Path(args.out).with_suffix(".png")
+    fig_path = _common.figure_path(args)
+    if fig_path:
         data = prepare_logs(logs, window=args.window, n_points=args.points)
         _common.save_figure(fit_figure(data, result.model), fig_path)
         print(f"wrote {fig_path}")
