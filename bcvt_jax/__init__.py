@@ -1,15 +1,6 @@
 """bcvt-jax: a differentiable simulator and design optimizer for the Beale CVT."""
 
 import importlib.metadata
-import os
-
-# Forward-mode derivatives through diffrax's implicit solvers run a linear solve
-# on every implicit stage, rejected ones included; a stage whose Newton iterate
-# diverged would raise inside the compiled program. With "nan", such a stage is
-# NaN, the step is rejected as usual, and every public function checks its
-# results and raises SolverError itself. (Takes effect if equinox is imported
-# after bcvt_jax; a value set by the user is kept.)
-os.environ.setdefault("EQX_ON_ERROR", "nan")
 
 import jax  # noqa: E402
 

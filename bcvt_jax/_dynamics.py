@@ -20,7 +20,7 @@ event-driven ideal-clutch reference (tests/test_simulate.py):
   ``T / kappa``, is at most 2.3 mrad/s at the rig's 7 N m, so the speed ratio
   is within ~0.2 % of the ideal clutch on the seed grid (1e3: 0.4 %, 1e4:
   0.04 %; the gap shrinks as kappa grows). The stiffness ``kappa / J_eff ~
-  3e6 /s`` costs an L-stable implicit solver (Kvaerno5, full Newton) little.
+  3e6 /s`` costs an L-stable Rosenbrock solver (:mod:`._rodas`) little.
 - ``sprag_eps = 1e-4 rad/s`` and ``w_reg = 1e-3 rad/s`` (brake and bearing
   ``tanh``): an overrunning clutch drags ``kappa eps exp(-|slip| / eps)``, nil
   beyond a few mrad/s; a braked output creeps ~1e-5 rad per throw. Sharper
@@ -33,9 +33,10 @@ event-driven ideal-clutch reference (tests/test_simulate.py):
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
-from ._kinematics import fourbar
+from ._kinematics import rocker_angle
 from ._params import Params
 
 
@@ -80,13 +81,12 @@ def ramp(x, eps):
 
 
 def clevis(p: Params, drive: Drive, t):
-    """Rigid clevis angle ``th4k`` [rad] and speed ``w4k`` [rad/s] of every unit, shape (n,).
-
-    Also returns the :class:`~bcvt_jax.FourBar` of the units at time ``t``.
-    """
+    """Rigid clevis angle ``th4k`` [rad] and speed ``w4k`` [rad/s] of every unit,
+    shape (n,). The speed is the derivative of the closed-form rocker angle
+    (forward mode), cheaper in the vector field than the full :func:`fourbar`."""
     th2, dth2 = drive.crank(t)
-    fb = fourbar(p, th2 + unit_phases(p.n_units))
-    return fb.th4, fb.k24 * dth2, fb
+    th2 = th2 + unit_phases(p.n_units)
+    return jax.jvp(lambda a: rocker_angle(p, a), (th2,), (jnp.broadcast_to(dth2, th2.shape),))
 
 
 def spring_torque(p: Params, deflection, rate):
@@ -144,7 +144,7 @@ def split_state(p: Params, y):
 def torques(p: Params, drive: Drive, t, y) -> Torques:
     """All torques of the model at time ``t`` and state ``y``."""
     ths, ws, _, wo = split_state(p, y)
-    th4k, w4k, _ = clevis(p, drive, t)
+    th4k, w4k = clevis(p, drive, t)
     return Torques(
         spring=spring_torque(p, th4k - ths, w4k - ws),
         clutch=p.kappa_sprag * ramp(ws - wo, p.sprag_eps),
@@ -166,6 +166,6 @@ def vector_field(t, y, args):
 
 def rest_state(p: Params, drive: Drive):
     """The default initial state: housings at rest on unloaded springs, output at rest."""
-    th4k, _, _ = clevis(p, drive, jnp.asarray(0.0))
+    th4k, _ = clevis(p, drive, jnp.asarray(0.0))
     z = jnp.zeros(p.n_units)
     return jnp.concatenate([th4k, z, jnp.zeros(2)])

@@ -40,15 +40,23 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
-from diffrax._root_finder import with_stepsize_controller_tols
 
-from ._dynamics import Drive, clevis, make_drive, rest_state, split_state, torques, vector_field
+from ._dynamics import (
+    Drive,
+    clevis,
+    make_drive,
+    rest_state,
+    split_state,
+    torques,
+    unit_phases,
+    vector_field,
+)
 from ._errors import SolverError
-from ._kinematics import coupler_angle, rocker_extremes
+from ._kinematics import coupler_angle, fourbar, rocker_extremes
 from ._params import Params
+from ._rodas import Rodas4
 
-_SOLVER = dfx.Kvaerno5(root_finder=with_stepsize_controller_tols(optx.Newton)())
+_SOLVER = Rodas4()
 _TERM = dfx.ODETerm(vector_field)
 
 
@@ -114,13 +122,13 @@ def _solve(p, drive, y0, t0, t1, ts, o: Options, adjoint=None):
 def _to_state(p, drive, x, t):
     """Full state at time ``t`` from the reduced state x = (deflection, ws, wo)."""
     n = p.n_units
-    th4k, _, _ = clevis(p, drive, t)
+    th4k, _ = clevis(p, drive, t)
     return jnp.concatenate([th4k - x[:n], x[n : 2 * n], jnp.zeros(1), x[2 * n :]])
 
 
 def _to_reduced(p, drive, y, t):
     ths, ws, _, wo = split_state(p, y)
-    th4k, _, _ = clevis(p, drive, t)
+    th4k, _ = clevis(p, drive, t)
     return jnp.concatenate([th4k - ths, ws, wo[None]])
 
 
@@ -266,7 +274,8 @@ class Trace(eqx.Module):
 
 def _trace_at(p, drive, t, y) -> Trace:
     ths, ws, tho, wo = split_state(p, y)
-    th4k, _, fb = clevis(p, drive, t)
+    th4k, _ = clevis(p, drive, t)
+    fb = fourbar(p, drive.crank(t)[0] + unit_phases(p.n_units))
     tq = torques(p, drive, t, y)
     f3 = tq.spring / (p.r4 * jnp.sin(fb.th3 - fb.th4))
     return Trace(

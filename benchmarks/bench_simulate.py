@@ -15,7 +15,8 @@ sprag unit, 3 s from rest each:
 - the time to the settled grid: 36 steady-state speed ratios (Newton shooting).
 
 Run: ``PYTHONPATH=. python benchmarks/bench_simulate.py [--baseline-points N]``
-(N < 36 times the baseline on the first N points and scales it to 36).
+(N < 36 times the baseline on N points spread evenly over the grid and scales
+it to 36). Warm times are the median of three calls (the machine is shared).
 """
 
 from __future__ import annotations
@@ -49,6 +50,12 @@ def _timed(fn, *args):
     return out, time.perf_counter() - t
 
 
+def _warm(fn, *args):
+    """Median wall time of three warm calls."""
+    times = [_timed(fn, *args)[1] for _ in range(3)]
+    return float(np.median(times))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--baseline-points", type=int, default=36)
@@ -62,7 +69,7 @@ def main() -> None:
                         rtol=RTOL, atol=ATOL).window_speed_ratio
 
     ratio, t_first = _timed(forward)
-    ratio, t_warm = _timed(forward)
+    t_warm = _warm(forward)
 
     # differentiable grid loss: window speed ratio over the last whole crank cycle
     period = 60.0 / rpm
@@ -80,24 +87,26 @@ def main() -> None:
 
     grad = jax.jit(jax.grad(loss))
     _timed(loss, p)
-    _, t_loss = _timed(loss, p)
+    t_loss = _warm(loss, p)
     _, t_grad_first = _timed(grad, p)
-    _, t_grad = _timed(grad, p)
+    t_grad = _warm(grad, p)
 
     def settled():
         return simulate(p, rpm, tb, duration=DURATION, n_samples=2, rtol=RTOL,
                         atol=ATOL).speed_ratio
 
     steady, t_settled_first = _timed(settled)
-    steady, t_settled = _timed(settled)
+    t_settled = _warm(settled)
 
     base = _baseline_module()
     m = max(1, min(36, args.baseline_points))
+    pick = np.unique(np.linspace(0, 35, m).round().astype(int))
+    m = len(pick)
     pd = p.to_dict()
     t_base = {}
     for method in ("LSODA", "Radau"):
         t0 = time.perf_counter()
-        for r, b in zip(rpm[:m], tb[:m]):
+        for r, b in zip(rpm[pick], tb[pick]):
             sol = base.simulate_np(pd, r, b, DURATION, RTOL, ATOL, method)
             base.speed_ratio_np(sol, r, 1)
         t_base[method] = (time.perf_counter() - t0) * 36 / m

@@ -68,7 +68,7 @@ def test_clevis_follows_the_rigid_linkage_with_unit_phases():
     p = Params(n_units=4)
     d = make_drive(450.0)
     t = 0.013
-    th4k, w4k, _ = clevis(p, d, t)
+    th4k, w4k = clevis(p, d, t)
     th2 = d.w2 * t + np.arange(4) * np.pi / 2
     np.testing.assert_allclose(np.asarray(th4k), np.asarray(rocker_angle(p, th2)), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(w4k), np.asarray(fourbar(p, th2).k24) * float(d.w2),
@@ -80,7 +80,7 @@ def test_vector_field_balances_torques_by_hand():
     p = Params(n_units=2, brake_torque=3.0)
     d = make_drive(350.0)
     t = 0.021
-    th4k, w4k, _ = clevis(p, d, t)
+    th4k, w4k = clevis(p, d, t)
     ths = np.asarray(th4k) - np.array([0.05, -0.02])
     ws = np.array([2.0, -1.0])
     wo = 1.999  # unit 0 drives (slip 1 mrad/s), unit 1 overruns

@@ -158,9 +158,9 @@ def test_gradients_match_central_differences():
     """grad of the steady speed ratio (implicit-function gradient through the
     periodic orbit) against central differences, tight solver tolerances.
 
-    Central differences of an adaptive solve carry noise (~1e-10 in the ratio
-    from changing step sequences), so the steps are 1 % and the agreement
-    asked is 1e-3 (measured: 1e-5 .. 5e-4)."""
+    Central differences at steps of 1 % and 0.5 % of each value, combined by
+    Richardson extrapolation (truncation error O(h^4)); measured agreement
+    1e-7 .. 1.2e-5 (plain 1 % differences: up to 1.5e-4, truncation)."""
     from bcvt_jax import steady_speed_ratio
 
     p = Params()
@@ -172,10 +172,14 @@ def test_gradients_match_central_differences():
 
     v0 = jnp.array([float(getattr(p, n)) for n in names] + [2.5])
     g = np.asarray(jax.grad(f)(v0))
-    h = 1e-2 * np.asarray(v0)
-    vals = np.asarray(jax.vmap(f)(jnp.concatenate([v0 + jnp.diag(h), v0 - jnp.diag(h)])))
-    fd = (vals[:5] - vals[5:]) / (2 * h)
-    np.testing.assert_allclose(g, fd, rtol=1e-3)
+
+    def central(rel):
+        h = rel * np.asarray(v0)
+        vals = np.asarray(jax.vmap(f)(jnp.concatenate([v0 + jnp.diag(h), v0 - jnp.diag(h)])))
+        return (vals[:5] - vals[5:]) / (2 * h)
+
+    fd = (4 * central(5e-3) - central(1e-2)) / 3
+    np.testing.assert_allclose(g, fd, rtol=1e-4)
 
 
 @pytest.mark.slow
