@@ -33,6 +33,7 @@ from ._kinematics import fourbar, is_crank_rocker, rocker_extremes
 from ._lsq import least_squares
 from ._params import Params
 from ._pseudostatic import pseudostatic_speed_ratio, torque_demand
+from ._simulate import Options
 from ._spring import beam_stress, spring_deflection
 from ._tables import read_csv_columns
 
@@ -114,8 +115,10 @@ def read_target(path) -> Target:
     return t
 
 
-def model_speed_ratio(p: Params, target: Target, model: str = "dynamic"):
-    """Steady-state speed ratio at the target's operating points, shape (n,)."""
+def model_speed_ratio(p: Params, target: Target, model: str = "dynamic",
+                      options: Options = Options()):
+    """Steady-state speed ratio at the target's operating points, shape (n,);
+    ``options``: solver settings of the dynamic model."""
     if model == "pseudostatic":
         return pseudostatic_speed_ratio(p, target.brake_torque)
     if model == "dynamic":
@@ -124,8 +127,8 @@ def model_speed_ratio(p: Params, target: Target, model: str = "dynamic"):
         seed = Params()
         safe = eqx.tree_at(lambda q: [q.r1, q.r2, q.r3, q.r4], p,
                            [jnp.where(ok, getattr(p, n), getattr(seed, n)) for n in LINKS])
-        ratio, failed = jax.vmap(lambda w, t: steady_ratio(safe, w, t))(target.rpm,
-                                                                       target.brake_torque)
+        ratio, failed = jax.vmap(lambda w, t: steady_ratio(safe, w, t, options))(
+            target.rpm, target.brake_torque)
         return jnp.where(failed | ~ok, jnp.nan, ratio)
     raise ParameterError(f"unknown model {model!r} (use 'dynamic' or 'pseudostatic')")
 
@@ -246,12 +249,14 @@ class _Problem(eqx.Module):
     scale: jnp.ndarray
     constraints: Constraints = eqx.field(static=True)
     model: str = eqx.field(static=True)
+    options: Options = eqx.field(static=True, default=Options())
 
 
 def _residuals(y, pb: _Problem):
     tight = 1e-3  # aim slightly inside each constraint so the optimum holds it exactly
     p = pb.fs.to_params(pb.start, y)
-    err = (model_speed_ratio(p, pb.target, pb.model) - pb.target.speed_ratio) / pb.scale
+    err = (model_speed_ratio(p, pb.target, pb.model, pb.options)
+           - pb.target.speed_ratio) / pb.scale
     err = jnp.where(jnp.isfinite(err), err, _FAILED)  # a failed solve reads as a bad design
     g = jnp.stack(list(constraint_margins(p, pb.target, pb.constraints).values()))
     # A faint pull towards the start picks, among designs that meet the target

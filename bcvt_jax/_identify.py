@@ -6,7 +6,10 @@ log). Two kinds of record are understood:
 * ``window="steady"`` (default): the log's whole crank cycles are averaged
   into one mean cycle, compared with the model's periodic steady state
   (output speed, output advance within the cycle, optionally housing angle)
-  plus the log's speed ratio;
+  plus the log's speed ratio. Both speeds, measured and modelled, are the
+  same Savitzky-Golay derivative of the cycle's output angle (taken around
+  the cycle), so the filter's smoothing of every engagement, a bias of
+  several standard errors if only the measurement had it, cancels;
 * ``window="from-rest"``: the record starts with the transmission at rest at
   t = 0 (a run-up); it is compared sample by sample with a run from rest.
   Run-ups show the spring damping, which steady cycles barely do.
@@ -30,7 +33,7 @@ import numpy as np
 from ._errors import FitError
 from ._forward import trace
 from ._freeparams import FreeSet, free_set
-from ._lsq import least_squares
+from ._lsq import evaluate, least_squares
 from ._params import Params
 
 DEFAULT_FREE = ("bearing_tau0", "bearing_tau_sat", "c_spring")
@@ -45,13 +48,17 @@ class LogData(eqx.Module):
 
     Attributes:
         rpm, brake_torque: operating points, shape (n_logs,).
-        ts: model sample times [s], shape (n_logs, n_points).
+        ts: model sample times [s], shape (n_logs, n_samples): every instant
+            of the mean cycle (steady; t = 0 at crank angle 0) or the chosen
+            instants of the record (from rest).
         theta_out, omega_out, theta4: measured output angle (relative to the
             first sample), output speed and housing angle at ``ts``
-            [rad, rad/s, rad], shape (n_logs, n_points).
+            [rad, rad/s, rad], shape (n_logs, n_samples).
         speed_ratio: measured speed ratio, shape (n_logs,).
         scale: per-log, per-channel residual scales, shape (n_logs, 3).
         names: the log files (static).
+        pick: the samples compared in the residuals (static).
+        savgol: window and order of the cycle's speed estimate (static).
     """
 
     rpm: jnp.ndarray
@@ -64,28 +71,41 @@ class LogData(eqx.Module):
     scale: jnp.ndarray
     names: tuple[str, ...] = eqx.field(static=True)
     window: str = eqx.field(static=True, default="steady")
+    pick: tuple[int, ...] = eqx.field(static=True, default=())
+    savgol: tuple[int, int] = eqx.field(static=True, default=(25, 3))
 
 
-def _mean_cycle(log, n_points: int):
-    """Mean over a log's cycles, at ``n_points`` evenly spaced instants of the cycle."""
-    k = log.points_per_rev
-    pick = np.linspace(0, k, n_points, endpoint=False).astype(int)
-    cyc = lambda name: log.cycle(name)[:, pick]  # noqa: E731
-    th2 = cyc("theta2")
-    phase = th2 - 2 * np.pi * np.floor(th2[:, :1] / (2 * np.pi) + 1e-9)
-    tho = cyc("theta_out")
-    return {
-        "phase": phase.mean(0),
-        "theta_out": (tho - tho[:, :1]).mean(0),
-        "omega_out": cyc("omega_out").mean(0),
-        "theta4": cyc("theta4").mean(0),
-    }
+def cycle_speed(theta, advance, period, savgol=(25, 3)):
+    """Speed [rad/s] of an angle sampled at ``k`` even instants of a periodic cycle
+    (``theta[k]`` would be ``theta[0] + advance``) by the Savitzky-Golay
+    derivative of ``savgol = (window, order)``, taken around the cycle."""
+    window, order = savgol
+    h, k = window // 2, theta.shape[-1]
+    x = np.arange(-h, h + 1, dtype=float)
+    coef = jnp.asarray(np.linalg.pinv(np.vander(x, order + 1, increasing=True))[1])
+    ext = jnp.concatenate([theta[-h:] - advance, theta, theta[:h] + advance])
+    return jnp.convolve(ext, coef[::-1], mode="valid") * (k / period)
 
 
-def prepare_logs(logs: Sequence, *, window: str = "steady", n_points: int = 100) -> LogData:
-    """Stack processed logs (:class:`~bcvt_jax.ProcessedLog`) for fitting."""
+def _mean_cycle(log, savgol):
+    """Mean over a log's cycles at each of its ``points_per_rev`` instants; the
+    output speed from the mean output angle (:func:`cycle_speed`)."""
+    tho = log.cycle("theta_out")
+    theta_out = (tho - tho[:, :1]).mean(0)
+    period = 60.0 / log.rpm
+    omega = cycle_speed(jnp.asarray(theta_out), 2 * np.pi * log.speed_ratio, period, savgol)
+    return {"theta_out": theta_out, "omega_out": np.asarray(omega),
+            "theta4": log.cycle("theta4").mean(0)}
+
+
+def prepare_logs(logs: Sequence, *, window: str = "steady", n_points: int = 100,
+                 savgol: tuple[int, int] = (25, 3)) -> LogData:
+    """Stack processed logs (:class:`~bcvt_jax.ProcessedLog`) for fitting;
+    ``n_points`` instants of each cycle (or record) enter the residuals."""
     if window not in ("steady", "from-rest"):
         raise FitError(f"unknown window {window!r} (use 'steady' or 'from-rest')")
+    if window == "steady" and len({log.points_per_rev for log in logs}) > 1:
+        raise FitError("the logs have different points per crank cycle; process them alike")
     rows = []
     for log in logs:
         name = log.source or "log"
@@ -98,15 +118,17 @@ def prepare_logs(logs: Sequence, *, window: str = "steady", n_points: int = 100)
         brake = max(float(log.brake_torque), 0.0)  # an unloaded log reads about 0 +- noise
         w2 = log.rpm * 2 * np.pi / 60
         if window == "steady":
-            m = _mean_cycle(log, n_points)
-            ts = m["phase"] / w2
-            ch = {c: m[c] for c in CHANNELS}
+            k = log.points_per_rev
+            ch = _mean_cycle(log, savgol)
+            ts = 2 * np.pi * np.arange(k) / k / w2
+            pick = np.linspace(0, k, n_points, endpoint=False).astype(int)
         else:
             pick = np.linspace(0, len(log.t) - 1, n_points).round().astype(int)
             ts = np.asarray(log.t)[pick]
             ch = {"theta_out": np.asarray(log.theta_out)[pick] - log.theta_out[0],
                   "omega_out": np.asarray(log.omega_out)[pick],
                   "theta4": np.asarray(log.theta4)[pick]}
+            pick = np.arange(n_points)
         scale = [max(float(np.ptp(ch[c])), 1e-3) for c in CHANNELS]
         rows.append((log.rpm, brake, ts, ch, log.speed_ratio, scale, name))
     return LogData(
@@ -120,23 +142,24 @@ def prepare_logs(logs: Sequence, *, window: str = "steady", n_points: int = 100)
         scale=jnp.asarray([r[5] for r in rows]),
         names=tuple(r[6] for r in rows),
         window=window,
+        pick=tuple(int(i) for i in pick),
+        savgol=tuple(savgol),
     )
 
 
 def model_channels(p: Params, data: LogData):
-    """The model's (theta_out, omega_out, theta4, speed_ratio) for every log."""
+    """The model's (theta_out, omega_out, theta4, speed_ratio) for every log, at
+    ``data.ts``; on steady cycles the output speed is estimated from the output
+    angle as the measured one is (:func:`cycle_speed`)."""
+    steady = data.window == "steady"
+
     def one(rpm, torque, ts):
-        tr, ratio, failed = trace(p, rpm, torque, ts, steady=data.window == "steady")
+        tr, ratio, failed = trace(p, rpm, torque, ts, steady=steady)
         bad = jnp.where(failed, jnp.nan, 0.0)  # a failed solve poisons its residuals
-        return tr.tho + bad, tr.wo + bad, tr.ths[:, 0] + bad, ratio + bad
+        wo = cycle_speed(tr.tho, 2 * jnp.pi * ratio, 60.0 / rpm, data.savgol) if steady else tr.wo
+        return tr.tho + bad, wo + bad, tr.ths[:, 0] + bad, ratio + bad
 
     return jax.vmap(one)(data.rpm, data.brake_torque, data.ts)
-
-
-def _solved(p: Params, data: LogData) -> list[bool]:
-    """Whether the model solves at every log's operating point."""
-    tho = model_channels(p, data)[0]
-    return [bool(ok) for ok in np.all(np.isfinite(np.asarray(tho)), axis=1)]
 
 
 class _Problem(eqx.Module):
@@ -145,20 +168,32 @@ class _Problem(eqx.Module):
     data: LogData
 
 
-def _residuals(y, pb: _Problem):
+def _residuals_and_channels(y, pb: _Problem):
     p = pb.fs.to_params(pb.start, y)
-    tho, wo, ths, ratio = model_channels(p, pb.data)
+    channels = model_channels(p, pb.data)
+    tho, wo, ths, ratio = channels
     d = pb.data
-    n = d.ts.shape[1]
+    pick = np.asarray(d.pick)
+    n = len(pick)
     parts = [
-        (wo - d.omega_out) / d.scale[:, 0:1],
-        (tho - d.theta_out) / d.scale[:, 1:2],
-        (ths - d.theta4) / d.scale[:, 2:3],
+        (wo[:, pick] - d.omega_out[:, pick]) / d.scale[:, 0:1],
+        (tho[:, pick] - d.theta_out[:, pick]) / d.scale[:, 1:2],
+        (ths[:, pick] - d.theta4[:, pick]) / d.scale[:, 2:3],
     ]
     res = jnp.concatenate([x.ravel() / np.sqrt(n) for x in parts])
     if d.window == "steady":
         res = jnp.concatenate([res, (ratio - d.speed_ratio) / jnp.maximum(d.speed_ratio, 1e-3)])
-    return jnp.where(jnp.isfinite(res), res, _FAILED)  # a failed solve reads as a bad fit
+    # a failed solve reads as a bad fit
+    return jnp.where(jnp.isfinite(res), res, _FAILED), channels
+
+
+def _residuals(y, pb: _Problem):
+    return _residuals_and_channels(y, pb)[0]
+
+
+def _solved(channels) -> list[bool]:
+    """Whether the model solved at every log's operating point."""
+    return [bool(ok) for ok in np.all(np.isfinite(np.asarray(channels[0])), axis=1)]
 
 
 class FitResult(eqx.Module):
@@ -211,25 +246,32 @@ def fit(
     y_start = fs.to_y(start)
     y0 = jnp.concatenate([y_start[None], y_start[None] + 0.5 * jax.random.normal(
         jax.random.PRNGKey(seed), (max(n_starts, 1) - 1, len(fs.names)))])
-    bad = [n for n, ok in zip(data.names, _solved(start, data)) if not ok]
+    r_all, jac_all, channels_all, loss_all = evaluate(_residuals_and_channels, y0, pb, True)
+    channels0 = jax.tree.map(lambda a: a[0], channels_all)
+    bad = [n for n, ok in zip(data.names, _solved(channels0)) if not ok]
     if bad:
         raise FitError(f"the model cannot be solved at the start parameters for "
                        f"{', '.join(bad)}; check --params")
-    loss0 = 0.5 * float(jnp.sum(_residuals(y_start, pb) ** 2))
-    res = least_squares(_residuals, y0, pb, max_steps=max_steps, rtol=rtol, atol=1e-8,
-                        progress=progress,
+    loss0 = float(loss_all[0])
+    res = least_squares(_residuals_and_channels, y0, pb, max_steps=max_steps, rtol=rtol,
+                        has_aux=True, progress=progress,
                         describe=lambda y: fs.describe(fs.to_params(start, y)), label="fit")
     loss = float(res.loss)
-    if not np.isfinite(loss) or loss > loss0 * (1 + 1e-9) or not all(
-            _solved(fs.to_params(start, res.y), data)):
+    if not np.isfinite(loss):
         raise FitError(f"the fit diverged (misfit {loss:.3g}, start {loss0:.3g}); try other "
                        "start values (--params), fewer free parameters, or more logs")
-    return _summarise(fs, start, pb, res.y, loss, int(res.steps))
+    y, jac, r, channels = res.y, res.jacobian, res.residuals, res.aux
+    if loss > loss0:  # no step improved on the start (already at the optimum)
+        y, jac, r, channels, loss = y_start, jac_all[0], r_all[0], channels0, loss0
+    if not all(_solved(channels)):
+        raise FitError(f"the fit diverged (the model fails at {', '.join(data.names)} there); "
+                       "try other start values (--params) or fewer free parameters")
+    return _summarise(fs, start, pb, y, loss, int(res.steps), jac, r, channels)
 
 
 def _log_of_residual(data: LogData) -> np.ndarray:
     """Which log each residual belongs to (the layout of :func:`_residuals`)."""
-    n_logs, n = data.ts.shape
+    n_logs, n = data.ts.shape[0], len(data.pick)
     per_sample = np.repeat(np.arange(n_logs), n)
     groups = [per_sample] * len(CHANNELS)
     if data.window == "steady":
@@ -237,26 +279,47 @@ def _log_of_residual(data: LogData) -> np.ndarray:
     return np.concatenate(groups)
 
 
-def _summarise(fs: FreeSet, start: Params, pb: _Problem, y, loss: float, steps: int):
-    """Standard errors by the cluster-robust (sandwich) covariance, one cluster
-    per log: residuals within a log are correlated (model and sensor errors
-    persist over a cycle), between logs they are independent. The plain
-    ``s^2 (J^T J)^-1`` would understate the errors many times over. Errors
-    common to every log (a bias of the processing) are not covered."""
+def cluster_covariance(jac, r, groups):
+    """Covariance of least-squares estimates when residuals are correlated within
+    clusters (``groups``: cluster index of each residual) and independent between
+    them: the delete-one-cluster jackknife (CR3) in closed form,
+    ``V = (G-1)/G sum_g (d_g - mean d)(d_g - mean d)^T`` with the shift of the
+    estimate when cluster g is left out, ``d_g = (J^T J - J_g^T J_g)^-1 J_g^T r_g``
+    (exact for a linear model). With few clusters it is more honest than the
+    plain sandwich, which it exceeds. If leaving a cluster out loses a direction
+    (only that cluster moves it), the sandwich (CR1) is returned instead."""
+    n_groups = int(groups.max()) + 1
+    a = jac.T @ jac
+    parts = [(jac[groups == g], r[groups == g]) for g in range(n_groups)]
+    scores = np.stack([jg.T @ rg for jg, rg in parts])
+    shifts = []
+    for (jg, _), sg in zip(parts, scores):
+        a_out = a - jg.T @ jg
+        w = np.linalg.eigvalsh(a_out)
+        if n_groups < 2 or w[0] < 1e-10 * w[-1]:
+            a_inv = np.linalg.pinv(a, rcond=1e-10, hermitian=True)
+            meat = scores.T @ scores * n_groups / max(n_groups - 1, 1)
+            return a_inv @ meat @ a_inv
+        shifts.append(np.linalg.solve(a_out, sg))
+    d = np.stack(shifts)
+    d -= d.mean(axis=0)
+    return (n_groups - 1) / n_groups * d.T @ d
+
+
+def _summarise(fs: FreeSet, start: Params, pb: _Problem, y, loss: float, steps: int, jac,
+               r, channels):
+    """Standard errors by the cluster jackknife (:func:`cluster_covariance`), one
+    cluster per log: residuals within a log are correlated (model and sensor
+    errors persist over a cycle), between logs they are independent. The plain
+    ``s^2 (J^T J)^-1`` would understate the errors many times over."""
     p = fs.to_params(start, y)
-    jac = np.asarray(jax.jacfwd(_residuals)(y, pb))
-    r = np.asarray(_residuals(y, pb))
     x = np.array([float(getattr(p, k)) for k in fs.names])
     rel = jac / np.asarray(fs.dx_dy(y))[None, :] * x[None, :]  # d residual / d log(value)
     u, s, vt = np.linalg.svd(rel, full_matrices=False)
     keep = s > 1e-10 * s[0]  # directions no log moves are left out of the inverse
-    inv_s2 = np.where(keep, 1.0 / np.where(keep, s, 1.0) ** 2, 0.0)
-    a_inv = (vt.T * inv_s2) @ vt  # pseudo-inverse of J^T J, relative coordinates
-    groups = _log_of_residual(pb.data)
-    n_logs = len(pb.data.names)
-    score = np.stack([rel[groups == g].T @ r[groups == g] for g in range(n_logs)])
-    meat = score.T @ score * n_logs / max(n_logs - 1, 1)
-    cov_rel = a_inv @ meat @ a_inv
+    # work in the directions the logs move (coordinates along vt[keep])
+    sub = rel @ vt[keep].T
+    cov_rel = vt[keep].T @ cluster_covariance(sub, r, _log_of_residual(pb.data)) @ vt[keep]
     d = np.sqrt(np.maximum(np.diag(cov_rel), 1e-300))
     if not keep.all():  # a direction no log moves: unbounded error for its parameters
         d = np.where(np.abs(vt[~keep]).max(axis=0) > 0.3, np.inf, d)
@@ -269,5 +332,5 @@ def _summarise(fs: FreeSet, start: Params, pb: _Problem, y, loss: float, steps: 
         params=p, free=fs.names, stderr={k: float(e) for k, e in zip(fs.names, stderr)},
         correlation=corr, residual_norm=float(np.sqrt(2 * loss)), steps=steps,
         unidentifiable=tuple(k for k in fs.names if k in weak),
-        model=tuple(np.asarray(a) for a in model_channels(p, pb.data)),
+        model=tuple(np.asarray(a) for a in channels),
     )

@@ -1,9 +1,19 @@
-"""Least squares for fits and designs: optimistix Levenberg-Marquardt, several
-starting points in one vmapped batch, with a live progress line.
+"""Least squares for fits and designs: Levenberg-Marquardt over several starting
+points in one vmapped batch, with a live progress line.
 
 Both identification (residuals: simulated minus measured traces) and design
 (residuals: achieved minus target speed ratios, plus constraint penalties) are
-nonlinear least-squares problems in a transformed, unbounded space ``y``.
+nonlinear least-squares problems in a transformed, unbounded space ``y`` with
+few unknowns and residuals that cost a solve of the dynamic model each.
+
+Why not ``optimistix.LevenbergMarquardt``: with the dynamic model, compiling
+dominates a fit (about 90 s on 2 cores against about 1 s per iteration), and
+the optimiser's internal linearisation and the Jacobian the standard errors
+need at the optimum are two programs. Here one compiled program gives the
+residuals, their forward-mode Jacobian and any auxiliary output at a batch of
+points; the few-by-few damped normal equations are solved on the host, where
+the progress line is also drawn. The method is Marquardt's with the
+gain-ratio damping update of Nielsen (1999).
 """
 
 from __future__ import annotations
@@ -16,7 +26,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
 
 class LsqResult(eqx.Module):
@@ -25,84 +34,74 @@ class LsqResult(eqx.Module):
     Attributes:
         y: the best solution in the transformed space, shape (n,).
         loss: half the sum of squared residuals at ``y``.
-        steps: solver steps taken by the best start.
-        converged: whether the best start met the tolerances within ``max_steps``.
+        steps: iterations taken by the best start.
+        converged: whether the best start met the tolerance within ``max_steps``.
+        residuals, jacobian: at ``y``, shapes (m,) and (m, n).
+        aux: auxiliary output of the residual function at ``y`` (or None).
         y_all, loss_all, steps_all, converged_all: the same for every start.
     """
 
-    y: jnp.ndarray
-    loss: jnp.ndarray
-    steps: jnp.ndarray
-    converged: jnp.ndarray
-    y_all: jnp.ndarray
-    loss_all: jnp.ndarray
-    steps_all: jnp.ndarray
-    converged_all: jnp.ndarray
+    y: np.ndarray
+    loss: float
+    steps: int
+    converged: bool
+    residuals: np.ndarray
+    jacobian: np.ndarray
+    aux: object
+    y_all: np.ndarray
+    loss_all: np.ndarray
+    steps_all: np.ndarray
+    converged_all: np.ndarray
 
 
 class _Progress:
     """One status line, rewritten as the solver steps (all starts together)."""
 
-    def __init__(self, n_starts: int, describe: Callable[[np.ndarray], str] | None,
-                 stream=sys.stderr, label: str = "fit"):
-        self.best = np.full(n_starts, np.inf)
-        self.best_y: list[np.ndarray | None] = [None] * n_starts
-        self.step = 0
+    def __init__(self, describe: Callable[[np.ndarray], str] | None, stream=sys.stderr,
+                 label: str = "fit"):
         self.describe = describe
         self.stream = stream
         self.label = label
         self.t0 = time.perf_counter()
-        self.last = 0.0
-
-    def __call__(self, step, loss, y, start):
-        start, loss = int(start), float(loss)
-        self.step = max(self.step, int(step))
-        if np.isfinite(loss) and loss < self.best[start]:
-            self.best[start] = loss
-            self.best_y[start] = np.asarray(y)
-        now = time.perf_counter()
-        if now - self.last > (0.25 if self.tty else 5.0):
-            self.last = now
-            self.show()
+        self.last = -np.inf
 
     @property
     def tty(self) -> bool:
         return hasattr(self.stream, "isatty") and self.stream.isatty()
 
-    def show(self, end: str = "") -> None:
-        i = int(np.argmin(self.best))
-        if not np.isfinite(self.best[i]):
+    def __call__(self, step: int, loss: float, y: np.ndarray, end: str = "") -> None:
+        now = time.perf_counter()
+        if not end and now - self.last < (0.25 if self.tty else 5.0):
             return
-        text = self.describe(self.best_y[i]) if self.describe else ""
-        line = (f"{self.label}: step {self.step:3d}  best loss {self.best[i]:.4e}  "
-                f"[{time.perf_counter() - self.t0:6.1f} s]  {text}")
+        self.last = now
+        text = self.describe(y) if self.describe else ""
+        line = (f"{self.label}: step {step:3d}  best loss {loss:.4e}  "
+                f"[{now - self.t0:6.1f} s]  {text}")
         self.stream.write(f"\r{line[:200]}{end}" if self.tty else f"{line}\n")
         self.stream.flush()
 
 
-_ACTIVE: list[_Progress] = []  # the progress line of the solve under way
-
-
-def _report(step, loss, y, start):
-    if _ACTIVE:
-        _ACTIVE[-1](step, loss, y, start)
-
-
 @eqx.filter_jit
-def _solve_batch(residuals, y0, args, max_steps, rtol, atol, progress):
-    def solve_one(y_start, start):
-        def verbose(**kw):
-            if progress:
-                jax.debug.callback(_report, kw["num_steps"][1], kw["loss_this_step"][1],
-                                   kw["y"][1], start)
+def _linearise(residuals, ys, args, has_aux):
+    """Residuals, Jacobians and aux at every row of ``ys`` (one compiled program)."""
+    def one(y):
+        def f(v):
+            out = residuals(v, args)
+            r = out[0] if has_aux else out
+            return r, (r, out[1] if has_aux else None)
 
-        solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, verbose=verbose)
-        sol = optx.least_squares(residuals, solver, y_start, args=args,
-                                 max_steps=max_steps, throw=False)
-        loss = 0.5 * jnp.sum(residuals(sol.value, args) ** 2)
-        return sol.value, loss, sol.stats["num_steps"], sol.result == optx.RESULTS.successful
+        jac, (r, aux) = jax.jacfwd(f, has_aux=True)(y)
+        return r, jac, aux
 
-    return jax.vmap(solve_one)(y0, jnp.arange(y0.shape[0]))
+    return jax.vmap(one)(ys)
+
+
+def evaluate(residuals, ys, args, has_aux=False):
+    """(residuals, Jacobians, aux, losses) at every row of ``ys``, as numpy (aux: jax)."""
+    r, jac, aux = _linearise(residuals, jnp.asarray(ys), args, has_aux)
+    r, jac = np.array(r), np.array(jac)  # writable copies
+    loss = 0.5 * np.sum(r**2, axis=1)
+    return r, jac, aux, np.where(np.isfinite(loss), loss, np.inf)
 
 
 def least_squares(
@@ -112,7 +111,7 @@ def least_squares(
     *,
     max_steps: int = 100,
     rtol: float = 1e-8,
-    atol: float = 1e-10,
+    has_aux: bool = False,
     progress: bool = True,
     describe: Callable[[np.ndarray], str] | None = None,
     label: str = "fit",
@@ -120,21 +119,60 @@ def least_squares(
     """Minimise ``0.5 * sum(residuals(y, args)**2)`` from each row of ``y0`` (starts, n).
 
     ``residuals`` should be a module-level function and ``args`` a pytree, so
-    that repeated solves of the same shapes reuse one compilation.
-    ``describe(y)`` turns a transformed vector into the text shown on the
-    progress line (e.g. the physical parameter values).
+    that repeated solves of the same shapes reuse one compilation; with
+    ``has_aux`` it returns ``(residuals, aux)``. A start stops when an accepted
+    step lowers its loss by less than ``rtol`` of it (converged), when no
+    damping finds a lower loss (converged: a minimum to the model's accuracy),
+    or after ``max_steps`` iterations. ``describe(y)`` turns a transformed
+    vector into the text of the progress line.
     """
-    y0 = jnp.atleast_2d(jnp.asarray(y0, dtype=float))
-    if progress:
-        _ACTIVE.append(_Progress(y0.shape[0], describe, label=label))
-    try:
-        y, loss, steps, ok = _solve_batch(residuals, y0, args, max_steps, rtol, atol, progress)
-    finally:
-        if progress:
-            _ACTIVE.pop().show(end="\n")
-    loss = jnp.where(jnp.isfinite(loss), loss, jnp.inf)
-    order = jnp.argsort(loss)
-    best = order[0]
-    return LsqResult(y=y[best], loss=loss[best], steps=steps[best], converged=ok[best],
-                     y_all=y[order], loss_all=loss[order], steps_all=steps[order],
-                     converged_all=ok[order])
+    y = np.atleast_2d(np.asarray(y0, dtype=float)).copy()
+    n_starts, n = y.shape
+    show = _Progress(describe, label=label) if progress else None
+    r, jac, aux, loss = evaluate(residuals, y, args, has_aux)
+    mu = 1e-3 * np.array([max(np.max(np.diag(j.T @ j)), 1e-300) for j in jac])
+    nu = np.full(n_starts, 2.0)
+    steps = np.zeros(n_starts, int)
+    active = np.isfinite(loss)
+    converged = np.zeros(n_starts, bool)
+    for it in range(1, max_steps + 1):
+        if not active.any():
+            break
+        trial = y.copy()
+        predicted = np.zeros(n_starts)
+        for i in np.flatnonzero(active):
+            a, g = jac[i].T @ jac[i], jac[i].T @ r[i]
+            d = np.maximum(np.diag(a), 1e-12 * np.max(np.diag(a)) + 1e-300)
+            step = np.linalg.solve(a + mu[i] * np.diag(d), -g)
+            trial[i] = y[i] + step
+            predicted[i] = loss[i] - 0.5 * np.sum((r[i] + jac[i] @ step) ** 2)
+        r_t, jac_t, aux_t, loss_t = evaluate(residuals, trial, args, has_aux)
+        for i in np.flatnonzero(active):
+            steps[i] = it
+            gain = (loss[i] - loss_t[i]) / predicted[i] if predicted[i] > 0 else -1.0
+            if gain > 0 and np.isfinite(loss_t[i]):
+                small = loss[i] - loss_t[i] <= rtol * loss[i]
+                y[i], r[i], jac[i], loss[i] = trial[i], r_t[i], jac_t[i], loss_t[i]
+                aux = jax.tree.map(lambda a, b, i=i: a.at[i].set(b[i]), aux, aux_t)
+                mu[i] *= max(1 / 3, 1 - (2 * gain - 1) ** 3)
+                nu[i] = 2.0
+                if small:
+                    active[i], converged[i] = False, True
+            else:
+                mu[i] *= nu[i]
+                nu[i] *= 2.0
+                if mu[i] > 1e12 * max(np.max(np.diag(jac[i].T @ jac[i])), 1e-300):
+                    active[i], converged[i] = False, True  # no step lowers the loss
+        if show:
+            best = int(np.argmin(loss))
+            show(it, float(loss[best]), y[best])
+    order = np.argsort(loss, kind="stable")
+    best = int(order[0])
+    if show:
+        show(int(steps[best]), float(loss[best]), y[best], end="\n")
+    return LsqResult(
+        y=y[best], loss=float(loss[best]), steps=int(steps[best]),
+        converged=bool(converged[best]), residuals=r[best], jacobian=jac[best],
+        aux=jax.tree.map(lambda a: a[best], aux), y_all=y[order], loss_all=loss[order],
+        steps_all=steps[order], converged_all=converged[order],
+    )

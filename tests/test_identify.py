@@ -66,3 +66,44 @@ def test_bad_fit_input_gives_one_line_errors(logs, tmp_path):
     assert main(["fit", "data/logs/processed/cycles_300rpm_2.5Nm.csv", "--free", "k_sprng",
                  "--out", str(out)]) == 2
     assert not out.exists()
+
+
+def test_a_diverging_fit_is_one_line_and_writes_nothing(logs, tmp_path, monkeypatch, capsys):
+    """The optimiser ending where the model cannot be solved (stood in for by a
+    least-squares result at NaN parameters) is reported, and no file is written."""
+    import types
+
+    import jax.numpy as jnp
+
+    import bcvt_jax._identify as identify
+
+    def diverging(residuals, y0, *args, **kw):
+        return types.SimpleNamespace(y=jnp.full(y0.shape[1], jnp.nan), loss=jnp.inf, steps=3)
+
+    monkeypatch.setattr(identify, "least_squares", diverging)
+    with pytest.raises(bcvt.FitError, match="diverged"):
+        fit(logs[-1:], SEED, progress=False)
+    out = tmp_path / "fitted.toml"
+    assert main(["fit", "data/logs/processed/cycles_300rpm_2.5Nm.csv", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "diverged" in err[0]
+    assert not out.exists()
+
+
+def test_cluster_jackknife_equals_refits_without_each_log():
+    """For a linear model the closed-form jackknife is exact: it must equal the
+    spread of the estimates refitted with each cluster left out."""
+    from bcvt_jax._identify import cluster_covariance
+
+    rng = np.random.default_rng(3)
+    groups = np.repeat(np.arange(7), 40)
+    x = rng.normal(size=(groups.size, 3))
+    y = x @ np.array([1.0, -2.0, 0.5]) + rng.normal(size=7)[groups] + 0.1 * rng.normal(
+        size=groups.size)
+    theta = np.linalg.lstsq(x, y, rcond=None)[0]
+    left_out = np.stack([np.linalg.lstsq(x[groups != g], y[groups != g], rcond=None)[0]
+                         for g in range(7)])
+    dev = left_out - left_out.mean(axis=0)
+    want = 6 / 7 * dev.T @ dev
+    got = cluster_covariance(x, x @ theta - y, groups)
+    np.testing.assert_allclose(got, want, rtol=1e-10)
