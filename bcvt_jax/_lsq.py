@@ -120,10 +120,11 @@ def least_squares(
 
     ``residuals`` should be a module-level function and ``args`` a pytree, so
     that repeated solves of the same shapes reuse one compilation; with
-    ``has_aux`` it returns ``(residuals, aux)``. A start stops when an accepted
-    step lowers its loss by less than ``rtol`` of it (converged), when no
-    damping finds a lower loss (converged: a minimum to the model's accuracy),
-    or after ``max_steps`` iterations. ``describe(y)`` turns a transformed
+    ``has_aux`` it returns ``(residuals, aux)``. A start stops when, after an
+    accepted step, even the undamped Gauss-Newton step promises to lower its
+    loss by less than ``rtol`` of it (converged), when no damping finds a
+    lower loss (converged: a minimum to the model's accuracy), or after
+    ``max_steps`` iterations. ``describe(y)`` turns a transformed
     vector into the text of the progress line.
     """
     y = np.atleast_2d(np.asarray(y0, dtype=float)).copy()
@@ -151,8 +152,11 @@ def least_squares(
             steps[i] = it
             gain = (loss[i] - loss_t[i]) / predicted[i] if predicted[i] > 0 else -1.0
             if gain > 0 and np.isfinite(loss_t[i]):
-                small = loss[i] - loss_t[i] <= rtol * loss[i]
                 y[i], r[i], jac[i], loss[i] = trial[i], r_t[i], jac_t[i], loss_t[i]
+                # converged when even the undamped (Gauss-Newton) step promises
+                # to lower the loss by less than rtol of it
+                gn = np.linalg.lstsq(jac[i], -r[i], rcond=None)[0]
+                small = loss[i] - 0.5 * np.sum((r[i] + jac[i] @ gn) ** 2) <= rtol * loss[i]
                 aux = jax.tree.map(lambda a, b, i=i: a.at[i].set(b[i]), aux, aux_t)
                 mu[i] *= max(1 / 3, 1 - (2 * gain - 1) ** 3)
                 nu[i] = 2.0
