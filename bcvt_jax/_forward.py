@@ -37,24 +37,26 @@ _FORWARD = dfx.ForwardMode()
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
 def _orbit_state(p, drive, o: Options):
-    orbit, _ = _find_orbit(p, drive, o)
-    return orbit.x, orbit.failed
+    """(x*, failed, map Jacobian at x*); only x* has a tangent."""
+    orbit, jac = _find_orbit(p, drive, o)
+    return orbit.x, orbit.failed, jac
 
 
 @_orbit_state.defjvp
 def _orbit_state_jvp(o, primals, tangents):
     p, drive = primals
-    orbit, jac = _find_orbit(p, drive, o)
-    x = orbit.x
+    # the primal through the custom function itself, so that an outer forward-mode
+    # transformation (a Jacobian of something already differentiated) sees this rule
+    x, failed, jac = _orbit_state(p, drive, o)
     _, dmap = jax.jvp(lambda pp, dd: _cycle_map(x, pp, dd, o, _FORWARD)[0], (p, drive), tangents)
     dx = jnp.linalg.solve(jnp.eye(x.size) - jac, dmap)
-    return (x, orbit.failed), (dx, jnp.zeros_like(orbit.failed))
+    return (x, failed, jac), (dx, jnp.zeros_like(failed), jnp.zeros_like(jac))
 
 
 def steady_ratio(p: Params, rpm, brake_torque, o: Options = Options()):
     """Steady-state speed ratio and a failure flag at one operating point."""
     pp, drive = _operating_point(p, rpm, brake_torque, {})
-    x, failed = _orbit_state(pp, drive, o)
+    x, failed, _ = _orbit_state(pp, drive, o)
     _, advance, bad = _cycle_map(x, pp, drive, o, _FORWARD)
     return advance / (2 * jnp.pi), (failed > 0) | bad
 
@@ -66,7 +68,7 @@ def trace(p: Params, rpm, brake_torque, ts, *, steady: bool, o: Options = Option
     pp, drive = _operating_point(p, rpm, brake_torque, {})
     ts = jnp.asarray(ts, dtype=float)
     if steady:
-        x, failed = _orbit_state(pp, drive, o)
+        x, failed, _ = _orbit_state(pp, drive, o)
         y0 = _to_state(pp, drive, x, 0.0)
         _, advance, bad = _cycle_map(x, pp, drive, o, _FORWARD)
         ratio, failed = advance / (2 * jnp.pi), (failed > 0) | bad

@@ -40,7 +40,11 @@ DEFAULT_FREE = ("bearing_tau0", "bearing_tau_sat", "c_spring")
 #: Channels compared per log; housing angle and output torque are optional.
 CHANNELS = ("omega_out", "theta_out", "theta4")
 _FAILED = 10.0  # residual given to samples of a log whose solve failed
-_TORQUE_NOISE = 0.25  # N m: a mean brake torque read below -this is not noise
+# N m: a log whose mean brake torque reads within this of zero ran unloaded (brake
+# released). The gauge noise leaves a few hundredths of a N m in the mean, which
+# taken literally shifts an unloaded speed ratio by ~0.3 % and biased the fitted
+# bearing drag by several standard errors. Below -this, the reading is not noise.
+_TORQUE_NOISE = 0.25
 
 
 class LogData(eqx.Module):
@@ -115,7 +119,7 @@ def prepare_logs(logs: Sequence, *, window: str = "steady", n_points: int = 100,
         if not (np.isfinite(log.brake_torque) and log.brake_torque > -_TORQUE_NOISE):
             raise FitError(f"{name}: its brake torque cannot be read ({log.brake_torque} N m); "
                            "give --torque")
-        brake = max(float(log.brake_torque), 0.0)  # an unloaded log reads about 0 +- noise
+        brake = float(log.brake_torque) if log.brake_torque >= _TORQUE_NOISE else 0.0
         w2 = log.rpm * 2 * np.pi / 60
         if window == "steady":
             k = log.points_per_rev

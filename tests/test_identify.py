@@ -42,8 +42,9 @@ def test_fit_recovers_known_parameters_within_their_errors(logs):
     assert got["bearing_tau0"] == pytest.approx(want["bearing_tau0"], rel=0.05)
     assert got["bearing_tau_sat"] == pytest.approx(want["bearing_tau_sat"], rel=0.05)
     assert got["c_spring"] == pytest.approx(want["c_spring"], rel=0.20)
-    for k in r.free:  # errors are those of the noise; a 0.4 % processing bias is not in them
+    for k in r.free:  # the true values lie within three standard errors
         assert 0 < r.stderr[k] < 0.05 * want[k]
+        assert abs(got[k] - want[k]) < 3 * r.stderr[k], (k, got[k], want[k], r.stderr[k])
     assert r.unidentifiable == ()
     assert r.correlation.shape == (3, 3)
     np.testing.assert_allclose(np.diag(r.correlation), 1.0)
@@ -107,3 +108,13 @@ def test_cluster_jackknife_equals_refits_without_each_log():
     want = 6 / 7 * dev.T @ dev
     got = cluster_covariance(x, x @ theta - y, groups)
     np.testing.assert_allclose(got, want, rtol=1e-10)
+
+
+def test_brake_torque_within_gauge_noise_of_zero_is_an_unloaded_run(logs):
+    """Taken literally, the noise in an unloaded log's mean torque (a few
+    hundredths of a N m) biased the fitted bearing drag by several errors."""
+    from bcvt_jax._identify import prepare_logs
+
+    data = prepare_logs([dataclasses.replace(logs[0], brake_torque=0.08), logs[-1]])
+    assert float(data.brake_torque[0]) == 0.0
+    assert float(data.brake_torque[1]) == pytest.approx(logs[-1].brake_torque)
