@@ -220,21 +220,19 @@ def design(
     def margins_of(y):
         return constraint_margins(fs.to_params(start, y), target, constraints)
 
-    y_best = None
     for weight in (1e2, 1e4, 1e6):
         problem = _Problem(fs=fs, start=start, target=target, y_start=y_start,
                            weight=jnp.asarray(weight), scale=jnp.asarray(scale),
                            constraints=constraints, model=model)
         res = least_squares(
-            _residuals, y0, problem, max_steps=max_steps,
+            _residuals_and_ratio, y0, problem, max_steps=max_steps, has_aux=True,
             describe=lambda y: fs.describe(fs.to_params(start, y)),
             label=f"design (penalty {weight:.0e})", progress=progress,
         )
-        y_best = res.y
         if all(float(v) >= 0 for v in margins_of(res.y).values()):
             break
         y0 = res.y_all  # continue every start with a stiffer penalty
-    return _result(fs, start, target, constraints, model, y_best, int(res.steps), scale,
+    return _result(fs, start, target, constraints, res.y, res.aux, int(res.steps), scale,
                    tolerance)
 
 
@@ -252,23 +250,28 @@ class _Problem(eqx.Module):
     options: Options = eqx.field(static=True, default=Options())
 
 
-def _residuals(y, pb: _Problem):
+def _residuals_and_ratio(y, pb: _Problem):
+    """The design residuals and, as aux, the achieved speed ratios."""
     tight = 1e-3  # aim slightly inside each constraint so the optimum holds it exactly
     p = pb.fs.to_params(pb.start, y)
-    err = (model_speed_ratio(p, pb.target, pb.model, pb.options)
-           - pb.target.speed_ratio) / pb.scale
+    achieved = model_speed_ratio(p, pb.target, pb.model, pb.options)
+    err = (achieved - pb.target.speed_ratio) / pb.scale
     err = jnp.where(jnp.isfinite(err), err, _FAILED)  # a failed solve reads as a bad design
     g = jnp.stack(list(constraint_margins(p, pb.target, pb.constraints).values()))
     # A faint pull towards the start picks, among designs that meet the target
     # equally well, the one closest to the designer's starting point.
     pull = 1e-4 * (y - pb.y_start) / np.sqrt(y.size)
-    return jnp.concatenate([err / np.sqrt(err.size), pull,
-                            jnp.sqrt(pb.weight) * jax.nn.relu(tight - g)])
+    res = jnp.concatenate([err / np.sqrt(err.size), pull,
+                           jnp.sqrt(pb.weight) * jax.nn.relu(tight - g)])
+    return res, achieved
 
 
-def _result(fs, start, target, c, model, y, steps, scale, tolerance) -> DesignResult:
+def _residuals(y, pb: _Problem):
+    return _residuals_and_ratio(y, pb)[0]
+
+
+def _result(fs, start, target, c, y, achieved, steps, scale, tolerance) -> DesignResult:
     p = fs.to_params(start, y)
-    achieved = model_speed_ratio(p, target, model)
     rms = float(jnp.sqrt(jnp.mean((achieved - target.speed_ratio) ** 2)) / scale)
     margins = {k: float(v) for k, v in constraint_margins(p, target, c).items()}
     binding = tuple(k for k, v in margins.items() if v < 1e-2)

@@ -35,6 +35,7 @@ from ._forward import trace
 from ._freeparams import FreeSet, free_set
 from ._lsq import evaluate, least_squares
 from ._params import Params
+from ._rig_read import savgol_coefficients
 
 DEFAULT_FREE = ("bearing_tau0", "bearing_tau_sat", "c_spring")
 #: Channels compared per log; housing angle and output torque are optional.
@@ -83,10 +84,8 @@ def cycle_speed(theta, advance, period, savgol=(25, 3)):
     """Speed [rad/s] of an angle sampled at ``k`` even instants of a periodic cycle
     (``theta[k]`` would be ``theta[0] + advance``) by the Savitzky-Golay
     derivative of ``savgol = (window, order)``, taken around the cycle."""
-    window, order = savgol
-    h, k = window // 2, theta.shape[-1]
-    x = np.arange(-h, h + 1, dtype=float)
-    coef = jnp.asarray(np.linalg.pinv(np.vander(x, order + 1, increasing=True))[1])
+    h, k = savgol[0] // 2, theta.shape[-1]
+    coef = jnp.asarray(savgol_coefficients(*savgol)[1])
     ext = jnp.concatenate([theta[-h:] - advance, theta, theta[:h] + advance])
     return jnp.convolve(ext, coef[::-1], mode="valid") * (k / period)
 
@@ -191,10 +190,6 @@ def _residuals_and_channels(y, pb: _Problem):
     return jnp.where(jnp.isfinite(res), res, _FAILED), channels
 
 
-def _residuals(y, pb: _Problem):
-    return _residuals_and_channels(y, pb)[0]
-
-
 def _solved(channels) -> list[bool]:
     """Whether the model solved at every log's operating point."""
     return [bool(ok) for ok in np.all(np.isfinite(np.asarray(channels[0])), axis=1)]
@@ -241,8 +236,8 @@ def fit(
 ) -> FitResult:
     """Fit the ``free`` parameters of ``start`` to processed rig ``logs``.
 
-    Raises :class:`FitError` when the fit diverges (non-finite model, or no
-    start reduces the misfit).
+    Raises :class:`FitError` when the model cannot be solved at the start, or
+    when the fit diverges (non-finite misfit, or the model fails at its end).
     """
     fs = free_set(free, start, bounds)
     data = prepare_logs(logs, window=window, n_points=n_points)
@@ -250,23 +245,21 @@ def fit(
     y_start = fs.to_y(start)
     y0 = jnp.concatenate([y_start[None], y_start[None] + 0.5 * jax.random.normal(
         jax.random.PRNGKey(seed), (max(n_starts, 1) - 1, len(fs.names)))])
-    r_all, jac_all, channels_all, loss_all = evaluate(_residuals_and_channels, y0, pb, True)
-    channels0 = jax.tree.map(lambda a: a[0], channels_all)
-    bad = [n for n, ok in zip(data.names, _solved(channels0)) if not ok]
+    initial = evaluate(_residuals_and_channels, y0, pb, True)
+    bad = [n for n, ok in zip(data.names, _solved(jax.tree.map(lambda a: a[0], initial[2])))
+           if not ok]
     if bad:
         raise FitError(f"the model cannot be solved at the start parameters for "
                        f"{', '.join(bad)}; check --params")
-    loss0 = float(loss_all[0])
+    loss0 = float(initial[3][0])
     res = least_squares(_residuals_and_channels, y0, pb, max_steps=max_steps, rtol=rtol,
-                        has_aux=True, progress=progress,
+                        has_aux=True, initial=initial, progress=progress,
                         describe=lambda y: fs.describe(fs.to_params(start, y)), label="fit")
     loss = float(res.loss)
     if not np.isfinite(loss):
         raise FitError(f"the fit diverged (misfit {loss:.3g}, start {loss0:.3g}); try other "
                        "start values (--params), fewer free parameters, or more logs")
     y, jac, r, channels = res.y, res.jacobian, res.residuals, res.aux
-    if loss > loss0:  # no step improved on the start (already at the optimum)
-        y, jac, r, channels, loss = y_start, jac_all[0], r_all[0], channels0, loss0
     if not all(_solved(channels)):
         raise FitError(f"the fit diverged (the model fails at {', '.join(data.names)} there); "
                        "try other start values (--params) or fewer free parameters")
@@ -274,7 +267,7 @@ def fit(
 
 
 def _log_of_residual(data: LogData) -> np.ndarray:
-    """Which log each residual belongs to (the layout of :func:`_residuals`)."""
+    """Which log each residual belongs to (the layout of :func:`_residuals_and_channels`)."""
     n_logs, n = data.ts.shape[0], len(data.pick)
     per_sample = np.repeat(np.arange(n_logs), n)
     groups = [per_sample] * len(CHANNELS)

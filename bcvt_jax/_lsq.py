@@ -112,6 +112,7 @@ def least_squares(
     max_steps: int = 100,
     rtol: float = 1e-8,
     has_aux: bool = False,
+    initial: tuple | None = None,
     progress: bool = True,
     describe: Callable[[np.ndarray], str] | None = None,
     label: str = "fit",
@@ -125,12 +126,16 @@ def least_squares(
     loss by less than ``rtol`` of it (converged), when no damping finds a
     lower loss (converged: a minimum to the model's accuracy), or after
     ``max_steps`` iterations. ``describe(y)`` turns a transformed
-    vector into the text of the progress line.
+    vector into the text of the progress line. ``initial``: the result of
+    :func:`evaluate` at ``y0``, when the caller already has it.
     """
     y = np.atleast_2d(np.asarray(y0, dtype=float)).copy()
     n_starts, n = y.shape
     show = _Progress(describe, label=label) if progress else None
-    r, jac, aux, loss = evaluate(residuals, y, args, has_aux)
+    if initial is None:
+        initial = evaluate(residuals, y, args, has_aux)
+    r, jac, aux, loss = (np.array(initial[0]), np.array(initial[1]), initial[2],
+                         np.array(initial[3]))
     mu = 1e-3 * np.array([max(np.max(np.diag(j.T @ j)), 1e-300) for j in jac])
     nu = np.full(n_starts, 2.0)
     steps = np.zeros(n_starts, int)

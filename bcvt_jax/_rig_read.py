@@ -374,6 +374,15 @@ def _crank_angle(t, a, counter, rig, name, messages):
     return edge_t, th2 - 2 * np.pi * np.floor(th2[0] / (2 * np.pi))
 
 
+def savgol_coefficients(window: int, order: int) -> np.ndarray:
+    """Least-squares polynomial of ``order`` through ``window`` points at offsets
+    ``-h..h``: row ``j`` gives coefficient ``j`` (of ``x^j``) from the samples, so
+    row 1 is the centre-point derivative per sample, shape (order + 1, window)."""
+    h = window // 2
+    x = np.arange(-h, h + 1, dtype=float)
+    return np.linalg.pinv(np.vander(x, order + 1, increasing=True))
+
+
 def savgol_derivative(y: np.ndarray, window: int = 25, order: int = 3) -> np.ndarray:
     """d y / d(index) by local least-squares polynomials (Savitzky-Golay).
 
@@ -388,8 +397,7 @@ def savgol_derivative(y: np.ndarray, window: int = 25, order: int = 3) -> np.nda
         raise LogFormatError(f"too few points ({n}) for a {window}-point speed estimate")
     h = window // 2
     x = np.arange(-h, h + 1, dtype=float)
-    vander = np.vander(x, order + 1, increasing=True)  # columns x^0 .. x^order
-    pinv = np.linalg.pinv(vander)  # rows: polynomial coefficients
+    pinv = savgol_coefficients(window, order)
     out = np.empty(n)
     # Centre: derivative at x = 0 is the linear coefficient.
     out[h:n - h] = np.correlate(y, pinv[1], mode="valid")

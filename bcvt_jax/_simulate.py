@@ -274,8 +274,8 @@ class Trace(eqx.Module):
 
 def _trace_at(p, drive, t, y) -> Trace:
     ths, ws, tho, wo = split_state(p, y)
-    th4k, _ = clevis(p, drive, t)
     fb = fourbar(p, drive.crank(t)[0] + unit_phases(p.n_units))
+    th4k = fb.th4  # the clevis follows the rigid rocker
     tq = torques(p, drive, t, y)
     f3 = tq.spring / (p.r4 * jnp.sin(fb.th3 - fb.th4))
     return Trace(
