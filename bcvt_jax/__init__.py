@@ -1,6 +1,15 @@
 """bcvt-jax: a differentiable simulator and design optimizer for the Beale CVT."""
 
 import importlib.metadata
+import os
+
+# equinox runtime checks (inside diffrax, and eqx.error_if) raise through a host
+# callback, and JAX never keeps a program with a callback in its persistent
+# compilation cache, which the CLI relies on. With "nan" a failed check gives
+# NaN instead; every public function checks its results and raises SolverError
+# itself. (Takes effect if equinox is imported after bcvt_jax; a value set by the
+# user is kept.)
+os.environ.setdefault("EQX_ON_ERROR", "nan")
 
 import jax  # noqa: E402
 
