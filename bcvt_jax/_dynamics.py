@@ -33,10 +33,9 @@ event-driven ideal-clutch reference (tests/test_simulate.py):
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 
-from ._kinematics import rocker_angle
+from ._kinematics import rocker_motion
 from ._params import Params
 
 
@@ -76,17 +75,17 @@ def unit_phases(n_units: int):
 
 
 def ramp(x, eps):
-    """Soft ``max(0, x)``: ``eps log(1 + exp(x / eps))`` [same unit as x]."""
-    return eps * jnp.logaddexp(0.0, x / eps)
+    """Soft ``max(0, x)``: ``eps log(1 + exp(x / eps))`` [same unit as x], in the
+    overflow-free form ``max(x, 0) + eps log1p(exp(-|x| / eps))``."""
+    return jnp.maximum(x, 0.0) + eps * jnp.log1p(jnp.exp(-jnp.abs(x) / eps))
 
 
 def clevis(p: Params, drive: Drive, t):
     """Rigid clevis angle ``th4k`` [rad] and speed ``w4k`` [rad/s] of every unit,
-    shape (n,). The speed is the derivative of the closed-form rocker angle
-    (forward mode), cheaper in the vector field than the full :func:`fourbar`."""
+    shape (n,), from the closed-form :func:`rocker_motion`."""
     th2, dth2 = drive.crank(t)
-    th2 = th2 + unit_phases(p.n_units)
-    return jax.jvp(lambda a: rocker_angle(p, a), (th2,), (jnp.broadcast_to(dth2, th2.shape),))
+    th4, k24 = rocker_motion(p, th2 + unit_phases(p.n_units))
+    return th4, k24 * dth2
 
 
 def spring_torque(p: Params, deflection, rate):

@@ -35,14 +35,29 @@ class FourBar(eqx.Module):
     mu: jnp.ndarray
 
 
+def rocker_motion(p: Params, th2, branch: int = 1):
+    """Rocker angle th4 [rad] and velocity coefficient k24 = d(th4)/d(th2) [-] at
+    crank angle ``th2`` [rad], closed form (the vector field's clevis motion;
+    cheaper than :func:`fourbar`)."""
+    c, s = jnp.cos(th2), jnp.sin(th2)
+    dx = p.r2 * c - p.r1  # O4 -> A; dx < 0 for any crank-rocker (r2 < r1)
+    dy = p.r2 * s
+    s2 = dx**2 + dy**2
+    d = jnp.sqrt(s2)
+    phi = jnp.pi + jnp.arctan2(-dy, -dx)  # direction of O4 -> A, continuous in th2
+    a = p.r4**2 - p.r3**2
+    cos_alpha = (a + s2) / (2.0 * p.r4 * d)  # angle A-O4-B, law of cosines
+    sin_alpha = jnp.sqrt(1.0 - cos_alpha**2)
+    alpha = jnp.arctan2(sin_alpha, cos_alpha)
+    # derivatives in th2: d(s2) = 2 r1 dy, d(phi) = (s2 + r1 dx) / s2
+    dphi = (s2 + p.r1 * dx) / s2
+    dcos_alpha = p.r1 * dy * (s2 - a) / (2.0 * p.r4 * d * s2)
+    return phi - branch * alpha, dphi + branch * dcos_alpha / sin_alpha
+
+
 def rocker_angle(p: Params, th2, branch: int = 1):
     """Rocker angle th4 [rad] at crank angle ``th2`` [rad] (closed form)."""
-    dx = p.r2 * jnp.cos(th2) - p.r1  # O4 -> A; dx < 0 for any crank-rocker (r2 < r1)
-    dy = p.r2 * jnp.sin(th2)
-    s2 = dx**2 + dy**2
-    phi = jnp.pi + jnp.arctan2(-dy, -dx)  # direction of O4 -> A, continuous in th2
-    cos_alpha = (p.r4**2 + s2 - p.r3**2) / (2.0 * p.r4 * jnp.sqrt(s2))
-    return phi - branch * jnp.arccos(cos_alpha)
+    return rocker_motion(p, th2, branch)[0]
 
 
 def coupler_angle(p: Params, th2, th4):

@@ -30,7 +30,6 @@ from typing import ClassVar
 import diffrax as dfx
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 
 # Hairer-Wanner RODAS coefficients (rodas.f, ROCOE with METH = 1).
 _GAMMA = 0.25
@@ -84,6 +83,45 @@ def _combine(coeffs, us):
     return sum(c * u for c, u in zip(coeffs, us))
 
 
+def _lu_factor(a):
+    """LU factorisation with partial pivoting of a small (n, n) matrix, unrolled
+    into elementwise operations: row exchanges are selects, so a vmapped batch
+    of matrices vectorises (LAPACK's getrf loops over a batch one matrix at a
+    time, and was half of a step's cost). Returns (lu, swaps) for :func:`_lu_solve`."""
+    n = a.shape[0]
+    m = [[a[i, j] for j in range(n)] for i in range(n)]
+    swaps = []
+    for k in range(n - 1):
+        for i in range(k + 1, n):  # bring the largest |m[i][k]| to row k
+            s = jnp.abs(m[i][k]) > jnp.abs(m[k][k])
+            swaps.append(s)
+            m[k], m[i] = ([jnp.where(s, b, a) for a, b in zip(m[k], m[i])],
+                          [jnp.where(s, a, b) for a, b in zip(m[k], m[i])])
+        inv = 1.0 / m[k][k]
+        for i in range(k + 1, n):
+            m[i][k] = m[i][k] * inv
+            for j in range(k + 1, n):
+                m[i][j] = m[i][j] - m[i][k] * m[k][j]
+    return m, swaps
+
+
+def _lu_solve(factors, b):
+    """Solve ``a x = b`` from :func:`_lu_factor`'s factors."""
+    m, swaps = factors
+    n = len(m)
+    b = [b[i] for i in range(n)]
+    s = iter(swaps)
+    for k in range(n - 1):
+        for i in range(k + 1, n):
+            sw = next(s)
+            b[k], b[i] = jnp.where(sw, b[i], b[k]), jnp.where(sw, b[k], b[i])
+    for i in range(n):  # forward: unit lower triangle
+        b[i] = b[i] - sum((m[i][j] * b[j] for j in range(i)), 0.0)
+    for i in reversed(range(n)):  # back: upper triangle
+        b[i] = (b[i] - sum((m[i][j] * b[j] for j in range(i + 1, n)), 0.0)) / m[i][i]
+    return jnp.stack(b)
+
+
 class Rodas4(dfx.AbstractAdaptiveSolver):
     """L-stable Rosenbrock method of order 4(3) (Hairer-Wanner RODAS) for an
     ``ODETerm`` whose state is a 1-D array. Exact Jacobians by forward-mode
@@ -109,19 +147,18 @@ class Rodas4(dfx.AbstractAdaptiveSolver):
         h = t1 - t0
         n = y0.shape[0]
         f = lambda t, y: terms.vf(t, y, args)  # noqa: E731
-        # f(t0, y0), df/dt and the rows of df/dy in one batch of tangents
-        dts = jnp.zeros(n + 1, y0.dtype).at[0].set(1.0)
-        dys = jnp.concatenate([jnp.zeros((1, n), y0.dtype), jnp.eye(n, dtype=y0.dtype)])
-        f0, tangents = jax.vmap(lambda a, b: jax.jvp(f, (t0, y0), (a, b)),
-                                out_axes=(None, 0))(dts, dys)
-        f_t, jac = tangents[0], tangents[1:].T
-        lu = jsl.lu_factor(jnp.eye(n, dtype=y0.dtype) / (h * _GAMMA) - jac)
-        solve = lambda rhs: jsl.lu_solve(lu, rhs)  # noqa: E731
+        # f(t0, y0) and df/dt, then df/dy (state tangents only: the time-only
+        # parts of f, such as the drive, are not differentiated n times)
+        f0, f_t = jax.jvp(lambda t: f(t, y0), (t0,), (jnp.ones_like(t0),))
+        jac = jax.jacfwd(lambda y: f(t0, y))(y0)
+        lu = _lu_factor(jnp.eye(n, dtype=y0.dtype) / (h * _GAMMA) - jac)
+        solve = lambda rhs: _lu_solve(lu, rhs)  # noqa: E731
 
         us = [solve(f0 + h * _D[0] * f_t)]
         for i in range(1, 5):
             yi = y0 + _combine(_A[i], us)
-            rhs = f(t0 + _C[i] * h, yi) + _combine(_CC[i], us) / h + h * _D[i] * f_t
+            ti = t1 if _C[i] == 1.0 else t0 + _C[i] * h  # t1: shared with stage 6
+            rhs = f(ti, yi) + _combine(_CC[i], us) / h + h * _D[i] * f_t
             us.append(solve(rhs))
         y5 = y0 + _combine(_A[4], us[:4]) + us[4]  # embedded order-3 solution
         us.append(solve(f(t1, y5) + _combine(_CC[5], us) / h))

@@ -1,0 +1,73 @@
+"""The Rosenbrock solver on its own: order on a stiff linear problem with a
+closed-form solution, dense output, and the unrolled pivoted LU."""
+
+import diffrax as dfx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from bcvt_jax._rodas import Rodas4, _lu_factor, _lu_solve
+
+# y' = A y + g(t): eigenvalues -1 and -1e4 (stiff), forced; exact solution known
+_A = jnp.array([[-1.0, 0.0], [1e4 - 1.0, -1e4]])
+
+
+def _exact(t):
+    return jnp.stack([jnp.cos(t), jnp.cos(t)])
+
+
+def _forcing(t):
+    # chosen so that y = (cos t, cos t) solves y' = A y + g
+    return -jnp.stack([jnp.sin(t), jnp.sin(t)]) - _A @ _exact(t)
+
+
+def _vf(t, y, args):
+    return _A @ y + _forcing(t)
+
+
+def _solve(n_steps, ts):
+    sol = dfx.diffeqsolve(
+        dfx.ODETerm(_vf), Rodas4(), 0.0, 2.0, 2.0 / n_steps, jnp.array([1.0, 1.0]),
+        saveat=dfx.SaveAt(ts=ts), stepsize_controller=dfx.ConstantStepSize(),
+        max_steps=n_steps + 1,
+    )
+    return sol.ys
+
+
+def test_fourth_order_on_a_stiff_linear_problem():
+    ts = jnp.array([2.0])
+    errs = [float(jnp.max(jnp.abs(_solve(n, ts)[-1] - _exact(2.0)))) for n in (20, 40, 80)]
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    # stiffly accurate and L-stable: full order despite h * 1e4 >> 1
+    assert np.all(orders > 3.6), (errs, orders)
+    assert errs[-1] < 1e-7
+
+
+def test_dense_output_between_steps_is_accurate():
+    ts = jnp.linspace(0.013, 1.987, 37)  # never on a step boundary
+    ys = _solve(80, ts)
+    assert float(jnp.max(jnp.abs(ys - jax.vmap(_exact)(ts)))) < 1e-6
+
+
+def test_adaptive_steps_meet_the_tolerance():
+    sol = dfx.diffeqsolve(
+        dfx.ODETerm(_vf), Rodas4(), 0.0, 2.0, 1e-3, jnp.array([1.0, 1.0]),
+        saveat=dfx.SaveAt(t1=True),
+        stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-8),
+    )
+    assert float(jnp.max(jnp.abs(sol.ys[-1] - _exact(2.0)))) < 1e-6
+    assert int(sol.stats["num_steps"]) < 400
+
+
+@pytest.mark.parametrize("n", [1, 2, 4, 6])
+def test_unrolled_lu_solves_like_numpy(n):
+    rng = np.random.default_rng(n)
+    a = rng.normal(size=(50, n, n))
+    if n > 1:
+        a[:10, 0, 0] = 0.0  # needs a row exchange
+        a[10:20] = np.triu(a[10:20])[:, ::-1]  # anti-triangular: pivots on every column
+    b = rng.normal(size=(50, n))
+    x = jax.vmap(lambda m, r: _lu_solve(_lu_factor(m), r))(jnp.asarray(a), jnp.asarray(b))
+    want = np.linalg.solve(a, b[..., None])[..., 0]
+    np.testing.assert_allclose(np.asarray(x), want, rtol=1e-9, atol=1e-9)
