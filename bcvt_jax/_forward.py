@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import functools
 
-import diffrax as dfx
 import jax
 import jax.numpy as jnp
 
@@ -32,8 +31,6 @@ from ._simulate import (
     _to_state,
 )
 
-_FORWARD = dfx.ForwardMode()
-
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
 def _orbit_state(p, drive, o: Options):
@@ -48,7 +45,8 @@ def _orbit_state_jvp(o, primals, tangents):
     # the primal through the custom function itself, so that an outer forward-mode
     # transformation (a Jacobian of something already differentiated) sees this rule
     x, failed, jac = _orbit_state(p, drive, o)
-    _, dmap = jax.jvp(lambda pp, dd: _cycle_map(x, pp, dd, o, _FORWARD)[0], (p, drive), tangents)
+    _, dmap = jax.jvp(lambda pp, dd: _cycle_map(x, pp, dd, o, forward_mode=True)[0],
+                      (p, drive), tangents)
     dx = jnp.linalg.solve(jnp.eye(x.size) - jac, dmap)
     return (x, failed, jac), (dx, jnp.zeros_like(failed), jnp.zeros_like(jac))
 
@@ -57,7 +55,7 @@ def steady_ratio(p: Params, rpm, brake_torque, o: Options = Options()):
     """Steady-state speed ratio and a failure flag at one operating point."""
     pp, drive = _operating_point(p, rpm, brake_torque, {})
     x, failed, _ = _orbit_state(pp, drive, o)
-    _, advance, bad = _cycle_map(x, pp, drive, o, _FORWARD)
+    _, advance, bad = _cycle_map(x, pp, drive, o, forward_mode=True)
     return advance / (2 * jnp.pi), (failed > 0) | bad
 
 
@@ -70,9 +68,9 @@ def trace(p: Params, rpm, brake_torque, ts, *, steady: bool, o: Options = Option
     if steady:
         x, failed, _ = _orbit_state(pp, drive, o)
         y0 = _to_state(pp, drive, x, 0.0)
-        _, advance, bad = _cycle_map(x, pp, drive, o, _FORWARD)
+        _, advance, bad = _cycle_map(x, pp, drive, o, forward_mode=True)
         ratio, failed = advance / (2 * jnp.pi), (failed > 0) | bad
     else:
         y0, ratio, failed = rest_state(pp, drive), jnp.nan, jnp.asarray(False)
-    ys, bad = _solve(pp, drive, y0, 0.0, ts[-1], ts, o, _FORWARD)
+    ys, bad = _solve(pp, drive, y0, ts[-1], ts, o, forward_mode=True)
     return _make_trace(pp, drive, ts, ys), ratio, failed | bad

@@ -69,7 +69,8 @@ class RodasInterpolation(dfx.AbstractLocalInterpolation):
     d3: jax.Array
 
     def _at(self, t):
-        s = (t - self.t0) / (self.t1 - self.t0)
+        dt = self.t1 - self.t0
+        s = (t - self.t0) / jnp.where(dt > 0, dt, 1.0)  # dt = 0: a finished vmapped lane
         return self.y0 + s * (self.y1 - self.y0) + s * (1 - s) * (self.d2 + s * self.d3)
 
     def evaluate(self, t0, t1=None, left=True):
@@ -144,7 +145,9 @@ class Rodas4(dfx.AbstractAdaptiveSolver):
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del solver_state, made_jump
-        h = t1 - t0
+        # a vmapped lane that has finished is stepped with t1 = t0; its result is
+        # discarded, but 1 / h would make its (zero) cotangents NaN in reverse mode
+        h = jnp.where(t1 > t0, t1 - t0, 1.0)
         n = y0.shape[0]
         f = lambda t, y: terms.vf(t, y, args)  # noqa: E731
         # f(t0, y0) and df/dt, then df/dy (state tangents only: the time-only

@@ -20,7 +20,9 @@ and brake sliding torque ``brake_torque`` [N m], which replaces
 ``opts`` (keyword-only, shared): ``ripple=0.0, ripple_order=1.0, phase=0.0``
 (crank drive, see :class:`~bcvt_jax._dynamics.Drive`), ``rtol=1e-7,
 atol=1e-6`` (solver tolerances; rad, rad/s), ``max_steps=100_000`` (per solve),
-``warmup_cycles=12`` (cycles run from rest before the orbit is sought).
+``reverse_steps=20_000`` (accepted steps a solve under ``jax.grad`` can record;
+memory 8 (2 n + 3) bytes each, see :mod:`._integrate`), ``warmup_cycles=12``
+(cycles run from rest before the orbit is sought).
 
 Steady state is found directly: Newton shooting on the one-revolution map of
 the state ``x = (th4k - ths, ws, wo)`` (crank-cycle-aligned), started from a
@@ -52,6 +54,7 @@ from ._dynamics import (
     vector_field,
 )
 from ._errors import SolverError
+from ._integrate import Config, integrate, integrate_forward
 from ._kinematics import coupler_angle, fourbar, rocker_extremes
 from ._params import Params
 from ._rodas import Rodas4
@@ -66,7 +69,7 @@ class Options(eqx.Module):
     rtol: float = eqx.field(static=True, default=1e-7)
     atol: float = eqx.field(static=True, default=1e-6)
     max_steps: int = eqx.field(static=True, default=100_000)  # per solve
-    checkpoints: int = eqx.field(static=True, default=1000)  # reverse-mode memory
+    reverse_steps: int = eqx.field(static=True, default=20_000)  # kept per solve for jax.grad
     warmup_cycles: int = eqx.field(static=True, default=12)
     newton_steps: int = eqx.field(static=True, default=10)
     newton_tol: float = eqx.field(static=True, default=1e-7)  # relative map residual
@@ -97,23 +100,16 @@ def _period(drive: Drive):
     return 2 * jnp.pi / drive.w2
 
 
-def _solve(p, drive, y0, t0, t1, ts, o: Options, adjoint=None):
-    """Integrate from ``t0`` to ``t1`` saving at ``ts`` (an array, or a tuple of
-    arrays for several save sets); returns (ys, failed)."""
-    if isinstance(ts, tuple):
-        saveat = dfx.SaveAt(subs=tuple(dfx.SubSaveAt(ts=t) for t in ts))
-    else:
-        saveat = dfx.SaveAt(ts=ts)
-    sol = dfx.diffeqsolve(
-        _TERM, _SOLVER, t0, t1, 1e-5 * _period(drive), y0, (p, drive),
-        saveat=saveat,
-        stepsize_controller=dfx.PIDController(rtol=o.rtol, atol=o.atol),
-        max_steps=o.max_steps, throw=False,
-        adjoint=dfx.RecursiveCheckpointAdjoint(o.checkpoints) if adjoint is None else adjoint,
-    )
-    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(y)) for y in jax.tree.leaves(sol.ys)]))
-    failed = (sol.result != dfx.RESULTS.successful) | ~finite
-    return sol.ys, failed
+def _solve(p, drive, y0, t1, ts, o: Options, forward_mode=False):
+    """Integrate from t = 0 to ``t1`` saving at ``ts`` (an array, or a tuple of
+    arrays for several save sets); returns (ys, failed). Differentiable in
+    reverse mode (discrete adjoint, :mod:`._integrate`), or in forward mode
+    with ``forward_mode``."""
+    cfg = Config(_TERM, _SOLVER, o.rtol, o.atol, o.max_steps, o.reverse_steps)
+    single = not isinstance(ts, tuple)
+    run = integrate_forward if forward_mode else integrate
+    ys, failed = run(cfg, (p, drive), y0, t1, (ts,) if single else ts, 1e-5 * _period(drive))
+    return (ys[0] if single else ys), jax.lax.stop_gradient(failed)
 
 
 # --- the one-revolution map and its periodic orbit --------------------------------
@@ -132,10 +128,10 @@ def _to_reduced(p, drive, y, t):
     return jnp.concatenate([th4k - ths, ws, wo[None]])
 
 
-def _cycle_map(x, p, drive, o, adjoint=None):
+def _cycle_map(x, p, drive, o, forward_mode=False):
     """One crank revolution from t = 0: (next reduced state, output advance [rad], failed)."""
     T = _period(drive)
-    ys, failed = _solve(p, drive, _to_state(p, drive, x, 0.0), 0.0, T, T[None], o, adjoint)
+    ys, failed = _solve(p, drive, _to_state(p, drive, x, 0.0), T, T[None], o, forward_mode)
     y1 = ys[-1]
     return _to_reduced(p, drive, y1, T), y1[2 * p.n_units], failed
 
@@ -162,7 +158,7 @@ class Orbit(eqx.Module):
 
 
 def _map_and_jacobian(x, p, drive, o):
-    f = lambda z: _cycle_map(z, p, drive, o, dfx.ForwardMode())[0]  # noqa: E731
+    f = lambda z: _cycle_map(z, p, drive, o, forward_mode=True)[0]  # noqa: E731
     fx, jac = jax.vmap(lambda v: jax.jvp(f, (x,), (v,)), out_axes=(None, 0))(jnp.eye(x.size))
     return fx, jac.T
 
@@ -179,7 +175,7 @@ def _find_orbit(p, drive, o):
     T = _period(drive)
     k = o.warmup_cycles
     loose = Options(rtol=max(o.rtol, 1e-6), atol=max(o.atol, 1e-6), max_steps=o.max_steps)
-    ys, failed0 = _solve(p, drive, rest_state(p, drive), 0.0, k * T, (k * T)[None], loose)
+    ys, failed0 = _solve(p, drive, rest_state(p, drive), k * T, (k * T)[None], loose)
     x0 = _to_reduced(p, drive, ys[-1], k * T)
     scale = 1.0 + jnp.abs(x0)
     n = x0.size
@@ -293,7 +289,7 @@ def _make_trace(p, drive, ts, ys) -> Trace:
 def _raw_run(p, drive, ts, y0, o):
     ts = jnp.asarray(ts, dtype=float)
     y0 = rest_state(p, drive) if y0 is None else y0
-    ys, failed = _solve(p, drive, y0, 0.0, ts[-1], ts, o)
+    ys, failed = _solve(p, drive, y0, ts[-1], ts, o)
     return _make_trace(p, drive, ts, ys), failed
 
 
@@ -301,7 +297,7 @@ def _raw_steady(p, drive, ts, o):
     orbit = _orbit(p, drive, o)
     ts = jnp.asarray(ts, dtype=float)
     y0 = _to_state(p, drive, orbit.x, 0.0)
-    ys, failed = _solve(p, drive, y0, 0.0, ts[-1], ts, o)
+    ys, failed = _solve(p, drive, y0, ts[-1], ts, o)
     return _make_trace(p, drive, ts, ys), orbit, failed | (orbit.failed > 0)
 
 
@@ -313,8 +309,8 @@ def _raw_ratio(p, drive, o):
 
 # --- error handling ----------------------------------------------------------------
 
-_HINT = ("raise max_steps, loosen rtol/atol, or check the parameters "
-         "(a very stiff kappa_sprag or tiny w_reg)")
+_HINT = ("raise max_steps (reverse_steps under jax.grad), loosen rtol/atol, or check the "
+         "parameters (a very stiff kappa_sprag or tiny w_reg)")
 
 
 def _run_jitted(fn, args, rpm, brake_torque, what):
@@ -345,6 +341,7 @@ def _point_text(rpm, brake_torque):
 
 def _guard(value, failed, rpm, brake_torque, what):
     """Raise SolverError (concrete) or attach an eqx.error_if check (under a trace)."""
+    failed = jax.lax.stop_gradient(failed)  # concrete again under an eager jax.grad
     if isinstance(failed, jax.core.Tracer):
         return eqx.error_if(value, failed, f"bcvt: {what} failed (solver): {_HINT}")
     f = np.asarray(failed)
@@ -532,7 +529,7 @@ def _point(p, drive, o, duration, n_samples, samples_per_cycle, steady):
     k = jnp.maximum(jnp.floor(duration / T), 1.0)
     window = jnp.stack([(k - 1.0) * T, k * T])
     t1 = jnp.maximum(duration, k * T)
-    (ys, yw), failed = _solve(p, drive, rest_state(p, drive), 0.0, t1, (ts, window), o)
+    (ys, yw), failed = _solve(p, drive, rest_state(p, drive), t1, (ts, window), o)
     n = p.n_units
     out = dict(run=_make_trace(p, drive, ts, ys),
                window_speed_ratio=(yw[1, 2 * n] - yw[0, 2 * n]) / (2 * jnp.pi))
@@ -540,7 +537,7 @@ def _point(p, drive, o, duration, n_samples, samples_per_cycle, steady):
         return out, failed
     orbit = _orbit(p, drive, o)
     tc = jnp.linspace(0.0, T, samples_per_cycle + 1)
-    yc, failed_c = _solve(p, drive, _to_state(p, drive, orbit.x, 0.0), 0.0, T, tc, o)
+    yc, failed_c = _solve(p, drive, _to_state(p, drive, orbit.x, 0.0), T, tc, o)
     cyc = _make_trace(p, drive, tc, yc)
     eng = engagement(p, cyc)
     o2, o4, casing = bearing_loads(p, cyc)
