@@ -38,12 +38,15 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ._rodas import Rodas4, dense_weights
+
 
 class Config(eqx.Module):
-    """What is fixed for a solve (static)."""
+    """What is fixed for a solve (static). The adjoint replays :class:`Rodas4`
+    steps and its dense output."""
 
     term: dfx.AbstractTerm = eqx.field(static=True)
-    solver: dfx.AbstractSolver = eqx.field(static=True)
+    solver: Rodas4 = eqx.field(static=True)
     rtol: float = eqx.field(static=True)
     atol: float = eqx.field(static=True)
     max_steps: int = eqx.field(static=True)
@@ -104,14 +107,14 @@ def _integrate_bwd(cfg, res, cts):
     ct_node, ct_d2, ct_d3 = zeros, zeros[:-1], zeros[:-1]
     ct_ts = []
     for t, y, ct in zip(ts, ys, ct_ys):
-        # dense output of step k at s in [0, 1]:
-        #   y = (1 - s) y_k + s y_{k+1} + s (1 - s) (d2 + s d3)
+        # the output at t is step k's dense output, linear in (y_k, y_k+1, d2, d3)
         k = jnp.clip(jnp.searchsorted(step_t, t, side="left"), 0, step_t.size - 1)
         h = node_t[k + 1] - node_t[k]
         s = jnp.where(h > 0, (t - node_t[k]) / jnp.where(h > 0, h, 1.0), 0.0)[:, None]
-        ct_node = ct_node.at[k].add((1 - s) * ct).at[k + 1].add(s * ct)
-        ct_d2 = ct_d2.at[k].add(s * (1 - s) * ct)
-        ct_d3 = ct_d3.at[k].add(s * s * (1 - s) * ct)
+        w0, w1, w2, w3 = dense_weights(s)
+        ct_node = ct_node.at[k].add(w0 * ct).at[k + 1].add(w1 * ct)
+        ct_d2 = ct_d2.at[k].add(w2 * ct)
+        ct_d3 = ct_d3.at[k].add(w3 * ct)
         dydt = jax.vmap(lambda ti, yi: cfg.term.vf(ti, yi, args))(t, y)
         ct_ts.append(jnp.sum(ct * dydt, axis=-1))
 

@@ -58,6 +58,12 @@ _H3 = (-0.6762803392801253, 6.087714651680015, 16.43084320892478, 24.76722511418
        -6.594389125716872)
 
 
+def dense_weights(s):
+    """Weights of the step's ``(y0, y1, d2, d3)`` in its dense output at
+    ``s = (t - t0) / (t1 - t0)`` in [0, 1] (linear in them)."""
+    return 1 - s, s, s * (1 - s), s * s * (1 - s)
+
+
 class RodasInterpolation(dfx.AbstractLocalInterpolation):
     """Third-order dense output of one Rodas4 step."""
 
@@ -71,7 +77,8 @@ class RodasInterpolation(dfx.AbstractLocalInterpolation):
     def _at(self, t):
         dt = self.t1 - self.t0
         s = (t - self.t0) / jnp.where(dt > 0, dt, 1.0)  # dt = 0: a finished vmapped lane
-        return self.y0 + s * (self.y1 - self.y0) + s * (1 - s) * (self.d2 + s * self.d3)
+        w0, w1, w2, w3 = dense_weights(s)
+        return w0 * self.y0 + w1 * self.y1 + w2 * self.d2 + w3 * self.d3
 
     def evaluate(self, t0, t1=None, left=True):
         del left

@@ -12,7 +12,9 @@ sprag unit, 3 s from rest each:
   model as a numpy right-hand side in ``scipy.integrate.solve_ivp`` (LSODA and
   Radau, same tolerances; the faster counts), looped over the grid
   (``benchmarks/baseline_scipy.py``);
-- the time to the settled grid: 36 steady-state speed ratios (Newton shooting).
+- the time to the settled grid: 36 steady-state speed ratios (Newton shooting),
+  and the gradient of a loss on them (implicit function theorem on each orbit:
+  one reverse-mode cycle per point) against that loss's forward time.
 
 Run: ``PYTHONPATH=. python benchmarks/bench_simulate.py [--baseline-points N]``
 (N < 36 times the baseline on N points spread evenly over the grid and scales
@@ -30,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcvt_jax import Params, run_trace, simulate
+from bcvt_jax import Params, run_trace, simulate, steady_speed_ratio
 
 RTOL, ATOL = 1e-7, 1e-6  # the package defaults, used by both sides
 DURATION = 3.0
@@ -98,6 +100,20 @@ def main() -> None:
     steady, t_settled_first = _timed(settled)
     t_settled = _warm(settled)
 
+    target_s = jnp.asarray(np.asarray(steady) * 1.05)
+
+    @jax.jit
+    def settled_loss(params):
+        one = lambda r, b: steady_speed_ratio(params, r, b, rtol=RTOL, atol=ATOL)  # noqa: E731
+        got = jax.vmap(one)(jnp.asarray(rpm), jnp.asarray(tb))
+        return jnp.mean((got - target_s) ** 2)
+
+    settled_grad = jax.jit(jax.grad(settled_loss))
+    _timed(settled_loss, p)
+    t_sloss = _warm(settled_loss, p)
+    _timed(settled_grad, p)
+    t_sgrad = _warm(settled_grad, p)
+
     base = _baseline_module()
     m = max(1, min(36, args.baseline_points))
     pick = np.unique(np.linspace(0, 35, m).round().astype(int))
@@ -123,6 +139,8 @@ def main() -> None:
         ("gradient compile", t_grad_first - t_grad, ""),
         ("settled grid (36 steady ratios), warm", t_settled, ""),
         ("settled grid, first call", t_settled_first, ""),
+        ("settled-ratio loss, forward", t_sloss, ""),
+        ("settled-ratio loss, gradient", t_sgrad, f"{t_sgrad / t_sloss:.2f}x forward"),
     ]
     print(f"{'quantity':42s}{'value':>12s}  note")
     for name, v, note in rows:
