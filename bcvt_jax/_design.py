@@ -266,10 +266,6 @@ def _residuals_and_ratio(y, pb: _Problem):
     return res, achieved
 
 
-def _residuals(y, pb: _Problem):
-    return _residuals_and_ratio(y, pb)[0]
-
-
 def _result(fs, start, target, c, y, achieved, steps, scale, tolerance) -> DesignResult:
     p = fs.to_params(start, y)
     rms = float(jnp.sqrt(jnp.mean((achieved - target.speed_ratio) ** 2)) / scale)

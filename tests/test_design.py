@@ -11,7 +11,7 @@ from bcvt_jax._design import (
     Constraints,
     Target,
     _Problem,
-    _residuals,
+    _residuals_and_ratio,
     constraint_margins,
     design,
 )
@@ -65,7 +65,7 @@ def test_objective_gradient_matches_finite_differences():
                   model="pseudostatic")
 
     def loss(y):
-        return 0.5 * jnp.sum(_residuals(y, pb) ** 2)
+        return 0.5 * jnp.sum(_residuals_and_ratio(y, pb)[0] ** 2)
 
     y = fs.to_y(SEED) + 0.05
     g = jax.grad(loss)(y)

@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 import bcvt_jax as bcvt
-from bcvt_jax._design import Constraints, Target, _Problem, _residuals, design, model_speed_ratio
+from bcvt_jax._design import (
+    Constraints,
+    Target,
+    _Problem,
+    _residuals_and_ratio,
+    design,
+    model_speed_ratio,
+)
 from bcvt_jax._freeparams import free_set
 from bcvt_jax._simulate import Options
 
@@ -33,7 +40,7 @@ def test_dynamic_objective_jacobian_matches_finite_differences():
                   weight=jnp.asarray(1e4), scale=jnp.asarray(0.03), constraints=Constraints(),
                   model="dynamic", options=tight)
     y = fs.to_y(SEED)
-    err = lambda v: _residuals(v, pb)[:2]  # noqa: E731  (the speed-ratio part)
+    err = lambda v: _residuals_and_ratio(v, pb)[0][:2]  # noqa: E731  (the speed-ratio part)
     jac = np.asarray(jax.jacfwd(err)(y))
 
     def central(h):
