@@ -5,8 +5,8 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ._kinematics import fourbar, joint_positions, rocker_extremes
-from ._params import Params
+from ._model.kinematics import fourbar, joint_positions, rocker_extremes
+from ._model.params import Params
 
 
 def draw_linkage(ax, p: Params, th2_deg, *, color="C0", alpha=1.0, label=None):

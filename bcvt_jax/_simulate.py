@@ -43,7 +43,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._dynamics import (
+from ._errors import SolverError
+from ._model.dynamics import (
     Drive,
     clevis,
     make_drive,
@@ -53,11 +54,10 @@ from ._dynamics import (
     unit_phases,
     vector_field,
 )
-from ._errors import SolverError
-from ._integrate import Config, integrate, integrate_forward
-from ._kinematics import coupler_angle, fourbar, rocker_extremes
-from ._params import Params
-from ._rodas import Rodas4
+from ._model.kinematics import coupler_angle, fourbar, rocker_extremes
+from ._model.params import Params
+from ._solve.integrate import Config, integrate, integrate_forward
+from ._solve.rodas import Rodas4
 
 _SOLVER = Rodas4()
 _TERM = dfx.ODETerm(vector_field)

@@ -37,7 +37,8 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from ._errors import ParameterError, SolverError
-from ._params import (
+from ._io import read_csv_columns
+from ._model.params import (
     CURVE_NAMES,
     PARAMETER_NAMES,
     SCALAR_NAMES,
@@ -45,8 +46,7 @@ from ._params import (
     _suggest,
     params_from_dict,
 )
-from ._pseudostatic import pseudostatic_speed_ratio
-from ._tables import read_csv_columns
+from ._model.pseudostatic import pseudostatic_speed_ratio
 
 _LINKS = ("r1", "r2", "r3", "r4")
 _AXIS = "batch"

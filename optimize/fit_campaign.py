@@ -16,7 +16,7 @@ import matplotlib
 matplotlib.use("Agg")
 
 import bcvt_jax as bcvt  # noqa: E402
-from bcvt_jax._identify import fit, prepare_logs  # noqa: E402
+from bcvt_jax._optimise.identify import fit, prepare_logs  # noqa: E402
 
 ROOT = Path(__file__).parents[1]
 POINTS = [(r, t) for r in (200, 300, 400, 500) for t in ("0", "2.5", "5")]

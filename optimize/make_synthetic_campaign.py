@@ -4,9 +4,9 @@
 
 Every operating point of the seed's grid (200-600 rpm in 50 rpm steps, brake
 0, 2.5, 5, 7 N m) is simulated at steady state with the TRUE parameters
-below, turned into the raw DAQ export the rig would record (bcvt_jax._synth:
+below, turned into the raw DAQ export the rig would record (bcvt_jax._rig.synth:
 encoder square waves, index pulses, electrical and strain-gauge noise at the
-seed's SNR) and processed like a real log (bcvt_jax._rig_process). To keep
+seed's SNR) and processed like a real log (bcvt_jax._rig.process). To keep
 data/ small the sample rate is reduced to 8 samples per crank-encoder cycle
 (8192 samples per crank turn: 27.3 kHz at 200 rpm ... 81.9 kHz at 600 rpm,
 still above the rate the encoders need), and raw files are kept for a subset
@@ -23,11 +23,11 @@ import numpy as np
 
 import bcvt_jax  # noqa: F401  (float64)
 from bcvt_jax._errors import SolverError
-from bcvt_jax._params import Params, atomic_write, save_params
-from bcvt_jax._rig_process import process_traces, write_processed
-from bcvt_jax._rig_read import RigCalibration, decode_raw
+from bcvt_jax._model.params import Params, atomic_write, save_params
+from bcvt_jax._rig.process import process_traces, write_processed
+from bcvt_jax._rig.read import RigCalibration, decode_raw
+from bcvt_jax._rig.synth import make_traces, raw_from_traces, write_raw
 from bcvt_jax._simulate import periodic_state
-from bcvt_jax._synth import make_traces, raw_from_traces, write_raw
 
 TRUE_PARAMS = dict(bearing_tau0=0.11, bearing_tau_sat=0.21, c_spring=0.0025)
 # The seed's own index offsets (dbp.m: th2 - 211.19 deg, th4 + 126.966 deg).

@@ -1,6 +1,6 @@
 """The scipy baseline (benchmarks/baseline_scipy.py) integrates the same vector
 field as the JAX model: its numpy right-hand side equals
-``bcvt_jax._dynamics.vector_field`` at random states."""
+``bcvt_jax._model.dynamics.vector_field`` at random states."""
 
 import importlib.util
 from pathlib import Path
@@ -30,7 +30,7 @@ def _random_states(rng, p, n, count):
 
 @pytest.mark.parametrize("n_units, curve", [(1, False), (4, False), (1, True)])
 def test_numpy_rhs_equals_jax_vector_field(n_units, curve):
-    dynamics = pytest.importorskip("bcvt_jax._dynamics", reason="needs the JAX model (branch dyn)")
+    import bcvt_jax._model.dynamics as dynamics
     rng = np.random.default_rng(7 + n_units)
     params = Params(n_units=n_units, brake_torque=3.3)
     if curve:

@@ -7,7 +7,7 @@ import pytest
 
 import bcvt_jax as bcvt
 from bcvt_jax._cli import main
-from bcvt_jax._design import (
+from bcvt_jax._optimise.design import (
     Constraints,
     Target,
     _Problem,
@@ -15,7 +15,7 @@ from bcvt_jax._design import (
     constraint_margins,
     design,
 )
-from bcvt_jax._freeparams import free_set
+from bcvt_jax._optimise.freeparams import free_set
 
 SEED = bcvt.Params()
 TORQUE = jnp.array([0.0, 1.0, 2.5, 4.0, 5.0, 7.0])
@@ -25,7 +25,7 @@ KNOWN = SEED.replace(r2=0.032 * 1.2, k_spring=24.07 * 1.3)
 def _target(p, model="pseudostatic"):
     rpm = jnp.full(TORQUE.shape, 60.0)
     t = Target(rpm=rpm, brake_torque=TORQUE, speed_ratio=jnp.zeros_like(TORQUE))
-    from bcvt_jax._design import model_speed_ratio
+    from bcvt_jax._optimise.design import model_speed_ratio
 
     return Target(rpm=rpm, brake_torque=TORQUE, speed_ratio=model_speed_ratio(p, t, model))
 

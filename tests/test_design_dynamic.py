@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import bcvt_jax as bcvt
-from bcvt_jax._design import (
+from bcvt_jax._optimise.design import (
     Constraints,
     Target,
     _Problem,
@@ -14,7 +14,7 @@ from bcvt_jax._design import (
     design,
     model_speed_ratio,
 )
-from bcvt_jax._freeparams import free_set
+from bcvt_jax._optimise.freeparams import free_set
 from bcvt_jax._simulate import Options
 
 SEED = bcvt.Params()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bcvt_jax import Params, fourbar, rocker_angle
-from bcvt_jax._dynamics import (
+from bcvt_jax._model.dynamics import (
     bearing_drag,
     brake_load,
     clevis,

@@ -7,10 +7,10 @@ import pytest
 
 import bcvt_jax as bcvt
 from bcvt_jax._cli import main
-from bcvt_jax._identify import fit
-from bcvt_jax._rig_process import process_traces
-from bcvt_jax._rig_read import RigCalibration, decode_raw
-from bcvt_jax._synth import make_traces, raw_from_traces
+from bcvt_jax._optimise.identify import fit
+from bcvt_jax._rig.process import process_traces
+from bcvt_jax._rig.read import RigCalibration, decode_raw
+from bcvt_jax._rig.synth import make_traces, raw_from_traces
 
 SEED = bcvt.Params()
 TRUE = SEED.replace(bearing_tau0=0.12, bearing_tau_sat=0.20, c_spring=0.0024)
@@ -76,7 +76,7 @@ def test_a_diverging_fit_is_one_line_and_writes_nothing(logs, tmp_path, monkeypa
 
     import jax.numpy as jnp
 
-    import bcvt_jax._identify as identify
+    import bcvt_jax._optimise.identify as identify
 
     def diverging(residuals, y0, *args, **kw):
         return types.SimpleNamespace(y=jnp.full(y0.shape[1], jnp.nan), loss=jnp.inf, steps=3)
@@ -94,7 +94,7 @@ def test_a_diverging_fit_is_one_line_and_writes_nothing(logs, tmp_path, monkeypa
 def test_cluster_jackknife_equals_refits_without_each_log():
     """For a linear model the closed-form jackknife is exact: it must equal the
     spread of the estimates refitted with each cluster left out."""
-    from bcvt_jax._identify import cluster_covariance
+    from bcvt_jax._optimise.identify import cluster_covariance
 
     rng = np.random.default_rng(3)
     groups = np.repeat(np.arange(7), 40)
@@ -113,7 +113,7 @@ def test_cluster_jackknife_equals_refits_without_each_log():
 def test_brake_torque_within_gauge_noise_of_zero_is_an_unloaded_run(logs):
     """Taken literally, the noise in an unloaded log's mean torque (a few
     hundredths of a N m) biased the fitted bearing drag by several errors."""
-    from bcvt_jax._identify import prepare_logs
+    from bcvt_jax._optimise.identify import prepare_logs
 
     data = prepare_logs([dataclasses.replace(logs[0], brake_torque=0.08), logs[-1]])
     assert float(data.brake_torque[0]) == 0.0

@@ -1,5 +1,5 @@
 """Reverse-mode derivatives of a solve (the discrete adjoint of its accepted
-steps, bcvt_jax._integrate) against forward mode and central differences, on
+steps, bcvt_jax._solve.integrate) against forward mode and central differences, on
 the hardest case: a 3 s run from rest, whose output advance in the last crank
 cycle is still transient and ~100x as sensitive (relative) as its inputs."""
 
@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from bcvt_jax import Params, SolverError, run_trace
-from bcvt_jax._dynamics import rest_state
-from bcvt_jax._integrate import Config, _diffeqsolve, integrate
-from bcvt_jax._rodas import Rodas4
+from bcvt_jax._model.dynamics import rest_state
 from bcvt_jax._simulate import Options, _operating_point, _solve
+from bcvt_jax._solve.integrate import Config, _diffeqsolve, integrate
+from bcvt_jax._solve.rodas import Rodas4
 
 
 def _stiff_vf(t, y, a):

@@ -18,7 +18,7 @@ def test_seed_speed_ratios():
 def test_closed_form_equals_quasistatic_ratchet_for_one_unit():
     """The general n-unit ratchet stepping (water-filling over the crank turn)
     reproduces the one-unit closed form (swing - delta) / (2 pi)."""
-    from bcvt_jax._pseudostatic import _ratchet_speed_ratio
+    from bcvt_jax._model.pseudostatic import _ratchet_speed_ratio
 
     for brake in (0.0, 2.5, 7.0):
         closed = float(bcvt.pseudostatic_speed_ratio(SEED, brake))

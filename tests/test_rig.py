@@ -10,14 +10,14 @@ import pytest
 
 import bcvt_jax._cli as cli
 from bcvt_jax import LogFormatError, ParameterError
-from bcvt_jax._params import Params
-from bcvt_jax._rig_process import (
+from bcvt_jax._model.params import Params
+from bcvt_jax._rig.process import (
     fft_lowpass,
     process_traces,
     read_log,
     write_processed,
 )
-from bcvt_jax._rig_read import (
+from bcvt_jax._rig.read import (
     RigCalibration,
     RigLogWarning,
     decode_raw,
@@ -26,7 +26,7 @@ from bcvt_jax._rig_read import (
     rig_calibration,
     savgol_derivative,
 )
-from bcvt_jax._synth import make_traces, raw_from_traces
+from bcvt_jax._rig.synth import make_traces, raw_from_traces
 
 ROOT = Path(__file__).resolve().parents[1]
 LOGS = ROOT / "data" / "logs"
@@ -137,7 +137,7 @@ def test_round_trip_speeds_and_operating_point(round_trip):
 
 def test_round_trip_through_files(round_trip, tmp_path):
     p, rig, tr, raw, log = round_trip
-    from bcvt_jax._synth import write_raw
+    from bcvt_jax._rig.synth import write_raw
 
     raw_path = tmp_path / "raw.txt"
     write_raw(raw_path, raw)

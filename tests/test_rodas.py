@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bcvt_jax._rodas import Rodas4, _lu_factor, _lu_solve
+from bcvt_jax._solve.rodas import Rodas4, _lu_factor, _lu_solve
 
 # y' = A y + g(t): eigenvalues -1 and -1e4 (stiff), forced; exact solution known
 _A = jnp.array([[-1.0, 0.0], [1e4 - 1.0, -1e4]])

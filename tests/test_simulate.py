@@ -16,7 +16,7 @@ from reference.hard_switching import simulate_hard
 
 import bcvt_jax._cli as cli
 from bcvt_jax import Params, SolverError, rocker_extremes, run_trace, simulate, steady_trace
-from bcvt_jax._dynamics import clevis, make_drive
+from bcvt_jax._model.dynamics import clevis, make_drive
 
 RPM = [200.0, 350.0, 600.0]
 TORQUE = [0.0, 2.5, 5.0, 7.0]

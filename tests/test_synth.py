@@ -9,10 +9,10 @@ import pytest
 
 import bcvt_jax._cli as cli
 from bcvt_jax import ParameterError, mean_positive_k24
-from bcvt_jax._params import Params
-from bcvt_jax._rig_process import read_log
-from bcvt_jax._rig_read import RigCalibration, RigLogWarning, decode_raw, quadrature_counts
-from bcvt_jax._synth import make_traces, raw_from_traces, rigid_traces
+from bcvt_jax._model.params import Params
+from bcvt_jax._rig.process import read_log
+from bcvt_jax._rig.read import RigCalibration, RigLogWarning, decode_raw, quadrature_counts
+from bcvt_jax._rig.synth import make_traces, raw_from_traces, rigid_traces
 
 RIG = RigCalibration(crank_index_angle=40.0, sprag_index_angle=130.0)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import BcvtError
-from .._params import Params, atomic_write, load_params
+from .._model.params import Params, atomic_write, load_params
 
 
 def number_list(text: str) -> np.ndarray:

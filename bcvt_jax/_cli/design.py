@@ -52,8 +52,8 @@ def run(args) -> None:
 
     matplotlib.use("Agg")
 
-    from .._design import Constraints, design, read_target
-    from .._params import Params, read_parameter_file, save_params
+    from .._model.params import Params, read_parameter_file, save_params
+    from .._optimise.design import Constraints, design, read_target
     from .._plots import design_figure
 
     if args.params:

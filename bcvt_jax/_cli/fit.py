@@ -39,11 +39,11 @@ def run(args) -> None:
 
     matplotlib.use("Agg")
 
-    from .._identify import fit, prepare_logs
-    from .._params import Params, read_parameter_file, save_params
+    from .._model.params import Params, read_parameter_file, save_params
+    from .._optimise.identify import fit, prepare_logs
     from .._plots import fit_figure
-    from .._rig_process import read_log
-    from .._rig_read import rig_calibration
+    from .._rig.process import read_log
+    from .._rig.read import rig_calibration
 
     start, tables = read_parameter_file(args.params) if args.params else (Params(), {})
     rig = rig_calibration(tables.get("rig"))

@@ -24,7 +24,7 @@ def run(args) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
-    from .._kinematics import fourbar, grashof_class, rocker_extremes
+    from .._model.kinematics import fourbar, grashof_class, rocker_extremes
     from .._plots import kinematics_figure
 
     params = _common.params_from_args(args)

@@ -6,8 +6,8 @@ import argparse
 import sys
 import warnings
 
-from .._rig_process import plot_cycles, read_log, write_processed
-from .._rig_read import RigLogWarning, load_rig
+from .._rig.process import plot_cycles, read_log, write_processed
+from .._rig.read import RigLogWarning, load_rig
 from ._common import add_output_options, add_params_option, figure_path, require, save_figure
 
 

@@ -29,9 +29,9 @@ def run(args) -> None:
     matplotlib.use("Agg")
     import jax.numpy as jnp
 
-    from .._params import validate
+    from .._model.params import validate
+    from .._model.pseudostatic import engagement_crank_angle, pseudostatic_speed_ratio
     from .._plots import pseudostatic_figure
-    from .._pseudostatic import engagement_crank_angle, pseudostatic_speed_ratio
 
     params = _common.params_from_args(args)
     if args.units is not None:

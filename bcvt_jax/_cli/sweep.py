@@ -78,7 +78,7 @@ def run(args) -> None:
         init_distributed(args.coordinator, args.num_processes, args.process_id)
     import jax
 
-    from .._params import validate
+    from .._model.params import validate
 
     base = _common.params_from_args(args)
     if args.units is not None:

@@ -19,9 +19,9 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from ._dynamics import rest_state
-from ._params import Params
-from ._simulate import (
+from .._model.dynamics import rest_state
+from .._model.params import Params
+from .._simulate import (
     Options,
     _cycle_map,
     _find_orbit,

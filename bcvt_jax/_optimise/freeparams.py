@@ -15,8 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import ParameterError
-from ._params import CURVE_NAMES, PARAMETER_NAMES, Params, _suggest
+from .._errors import ParameterError
+from .._model.params import CURVE_NAMES, PARAMETER_NAMES, Params, _suggest
 
 #: Default bounds as factors of the starting value, unless given.
 DEFAULT_SPAN = 10.0

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 import tomli_w
 
-from ._errors import LinkageError, ParameterError
+from .._errors import LinkageError, ParameterError
 
 
 def _scalar(x):

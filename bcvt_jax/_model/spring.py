@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ._params import Params
+from .params import Params
 
 
 def _interp_extrapolate(x, xp, fp):

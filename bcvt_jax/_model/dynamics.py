@@ -35,8 +35,8 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._kinematics import rocker_motion
-from ._params import Params
+from .kinematics import rocker_motion
+from .params import Params
 
 
 class Drive(eqx.Module):

@@ -38,7 +38,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._rodas import Rodas4, dense_weights
+from .rodas import Rodas4, dense_weights
 
 
 class Config(eqx.Module):

@@ -34,8 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from ._errors import LogFormatError, ParameterError
-from ._params import Params
+from .._errors import LogFormatError, ParameterError
+from .._model.params import Params
 
 N_COLUMNS = 10
 COLUMN_NAMES = (
@@ -114,7 +114,7 @@ def rig_calibration(table: Mapping[str, Any] | None = None) -> RigCalibration:
 
 def load_rig(path: str | os.PathLike | None) -> tuple[Params, RigCalibration]:
     """Parameters and rig calibration of a parameter file (``None``: defaults)."""
-    from ._params import read_parameter_file
+    from .._model.params import read_parameter_file
 
     if path is None:
         return Params(), RigCalibration()
@@ -411,7 +411,7 @@ def savgol_derivative(y: np.ndarray, window: int = 25, order: int = 3) -> np.nda
 
 def _sprag_angle(t, counts, index, th2, p, rig, name, messages):
     """Housing angle [rad] at the samples, zeroed at the index (or the kinematics)."""
-    from ._kinematics import fourbar
+    from .._model.kinematics import fourbar
 
     per_count = 2 * np.pi / (4 * rig.cycles_per_rev)
     active = index < INDEX_THRESHOLD

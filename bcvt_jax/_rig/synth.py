@@ -21,10 +21,10 @@ import os
 
 import numpy as np
 
-from ._errors import ParameterError
-from ._kinematics import fourbar
-from ._params import Params, atomic_write
-from ._rig_read import COLUMN_NAMES, RigCalibration
+from .._errors import ParameterError
+from .._model.kinematics import fourbar
+from .._model.params import Params, atomic_write
+from .read import COLUMN_NAMES, RigCalibration
 
 SEED_RATE = 111_000.0  # Hz, the seed's DAQ sample rate
 TORQUE_SNR_DB = 6.7  # worst case of the seed's torque measurements
@@ -188,7 +188,7 @@ def model_traces(p: Params, rpm: float, *, duration: float, rate: float = SEED_R
     relative crank-speed ripple, once per turn. The output torque is the brake
     torque as it acts, the link force F3 that of the model.
     """
-    from ._simulate import steady_trace
+    from .._simulate import steady_trace
 
     n_model = int(np.ceil(duration * rpm / 60.0 * model_points_per_rev)) + 1
     ts = np.linspace(0.0, duration, n_model)
@@ -204,7 +204,7 @@ def runup_traces(p: Params, rpm: float, *, duration: float, rate: float = SEED_R
     """Traces of a run-up from rest (:func:`~bcvt_jax.run_trace`): at t = 0 the
     crank is at 0 and at speed, housing and output at rest (MODEL.md section 2).
     Run-ups show the spring damping, which steady cycles barely do."""
-    from ._simulate import run_trace
+    from .._simulate import run_trace
 
     n_model = int(np.ceil(duration * rpm / 60.0 * model_points_per_rev)) + 1
     ts = np.linspace(0.0, duration, n_model)

@@ -30,12 +30,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import FitError
-from ._forward import trace
-from ._freeparams import FreeSet, free_set
-from ._lsq import evaluate, least_squares
-from ._params import Params
-from ._rig_read import savgol_coefficients
+from .._errors import FitError
+from .._model.params import Params
+from .._rig.read import savgol_coefficients
+from .._solve.orbit import trace
+from .freeparams import FreeSet, free_set
+from .lsq import evaluate, least_squares
 
 DEFAULT_FREE = ("bearing_tau0", "bearing_tau_sat", "c_spring")
 #: Channels compared per log; housing angle and output torque are optional.

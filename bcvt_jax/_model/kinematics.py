@@ -13,7 +13,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._params import Params
+from .params import Params
 
 
 class FourBar(eqx.Module):

@@ -15,9 +15,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._kinematics import fourbar, rocker_angle, rocker_extremes
-from ._params import Params
-from ._spring import spring_deflection, spring_torque
+from .kinematics import fourbar, rocker_angle, rocker_extremes
+from .params import Params
+from .spring import spring_deflection, spring_torque
 
 
 def torque_demand(p: Params, brake_torque=None):

@@ -26,16 +26,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import FitError, ParameterError
-from ._forward import steady_ratio
-from ._freeparams import FreeSet, free_set
-from ._kinematics import fourbar, is_crank_rocker, rocker_extremes
-from ._lsq import least_squares
-from ._params import Params
-from ._pseudostatic import pseudostatic_speed_ratio, torque_demand
-from ._simulate import Options
-from ._spring import beam_stress, spring_deflection
-from ._tables import read_csv_columns
+from .._errors import FitError, ParameterError
+from .._io import read_csv_columns
+from .._model.kinematics import fourbar, is_crank_rocker, rocker_extremes
+from .._model.params import Params
+from .._model.pseudostatic import pseudostatic_speed_ratio, torque_demand
+from .._model.spring import beam_stress, spring_deflection
+from .._simulate import Options
+from .._solve.orbit import steady_ratio
+from .freeparams import FreeSet, free_set
+from .lsq import least_squares
 
 DEFAULT_FREE = ("r1", "r2", "r3", "r4", "k_spring")
 _FAILED = 10.0  # residual given to a target point whose solve failed (misfit of 10 ranges)

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ._errors import LogFormatError
-from ._params import Params, atomic_write
-from ._rig_read import RawTraces, RigCalibration, decode_raw, read_raw, savgol_derivative
+from .._errors import LogFormatError
+from .._model.params import Params, atomic_write
+from .read import RawTraces, RigCalibration, decode_raw, read_raw, savgol_derivative
 
 PROCESSED_COLUMNS = ("t", "theta2", "theta4", "theta_out", "link_force", "output_torque")
 # Optional columns written after the six of FORMATS.md.
