@@ -1,29 +1,33 @@
-"""bcvt-jax: a differentiable simulator and design optimizer for the Beale CVT."""
+"""bcvt-jax: a differentiable simulator and design optimizer for the Beale CVT.
 
-import importlib.metadata
-import os
+Importing the package does two things beyond defining names, both for
+correctness: it turns on float64 in JAX (``jax_enable_x64``; the smoothed
+clutch spans ten orders of magnitude, and gradient checks need double
+precision), and it sets ``EQX_ON_ERROR=nan`` unless the user set it (equinox
+runtime checks then give NaN rather than a host callback, so compiled
+programs can be kept on disk; every public function checks its results and
+raises itself). matplotlib and the command line load only when a figure or a
+command asks for them.
+"""
 
-# equinox runtime checks (inside diffrax, and eqx.error_if) raise through a host
-# callback, and JAX never keeps a program with a callback in its persistent
-# compilation cache, which the CLI relies on. With "nan" a failed check gives
-# NaN instead; every public function checks its results and raises SolverError
-# itself. (Takes effect if equinox is imported after bcvt_jax; a value set by the
-# user is kept.)
-os.environ.setdefault("EQX_ON_ERROR", "nan")
+import importlib.metadata as _metadata
+import os as _os
 
-import jax  # noqa: E402
+_os.environ.setdefault("EQX_ON_ERROR", "nan")
 
-# float64 on purpose: the sprag clutch's smoothed corner and the stiff contact
-# terms span ten orders of magnitude, and finite-difference checks of gradients
-# through the solver need double precision.
-jax.config.update("jax_enable_x64", True)
+import jax as _jax  # noqa: E402
 
+_jax.config.update("jax_enable_x64", True)
+
+from ._errors import RESULTS as RESULTS  # noqa: E402
 from ._errors import BcvtError as BcvtError  # noqa: E402
 from ._errors import FitError as FitError  # noqa: E402
 from ._errors import LinkageError as LinkageError  # noqa: E402
 from ._errors import LogFormatError as LogFormatError  # noqa: E402
 from ._errors import ParameterError as ParameterError  # noqa: E402
 from ._errors import SolverError as SolverError  # noqa: E402
+from ._io import atomic_write as atomic_write  # noqa: E402
+from ._io import write_csv as write_csv  # noqa: E402
 from ._model.dynamics import Drive as Drive  # noqa: E402
 from ._model.kinematics import Extremes as Extremes  # noqa: E402
 from ._model.kinematics import FourBar as FourBar  # noqa: E402
@@ -57,14 +61,13 @@ from ._optimise.design import DesignResult as DesignResult  # noqa: E402
 from ._optimise.design import Target as Target  # noqa: E402
 from ._optimise.design import constraint_margins as constraint_margins  # noqa: E402
 from ._optimise.design import design as design  # noqa: E402
+from ._optimise.design import model_speed_ratio as model_speed_ratio  # noqa: E402
 from ._optimise.design import read_target as read_target  # noqa: E402
-from ._plots import design_figure as design_figure  # noqa: E402
-from ._plots import draw_linkage as draw_linkage  # noqa: E402
-from ._plots import fit_figure as fit_figure  # noqa: E402
-from ._plots import kinematics_figure as kinematics_figure  # noqa: E402
-from ._plots import pseudostatic_figure as pseudostatic_figure  # noqa: E402
+from ._optimise.identify import FitResult as FitResult  # noqa: E402
+from ._optimise.identify import LogData as LogData  # noqa: E402
+from ._optimise.identify import fit as fit  # noqa: E402
+from ._optimise.identify import prepare_logs as prepare_logs  # noqa: E402
 from ._rig.process import ProcessedLog as ProcessedLog  # noqa: E402
-from ._rig.process import plot_cycles as plot_cycles  # noqa: E402
 from ._rig.process import process_traces as process_traces  # noqa: E402
 from ._rig.process import read_log as read_log  # noqa: E402
 from ._rig.process import write_processed as write_processed  # noqa: E402
@@ -75,6 +78,9 @@ from ._rig.read import decode_raw as decode_raw  # noqa: E402
 from ._rig.read import load_rig as load_rig  # noqa: E402
 from ._rig.read import read_raw as read_raw  # noqa: E402
 from ._rig.read import rig_calibration as rig_calibration  # noqa: E402
+from ._rig.synth import FORCE_SNR_DB as FORCE_SNR_DB  # noqa: E402
+from ._rig.synth import SEED_RATE as SEED_RATE  # noqa: E402
+from ._rig.synth import TORQUE_SNR_DB as TORQUE_SNR_DB  # noqa: E402
 from ._rig.synth import Traces as Traces  # noqa: E402
 from ._rig.synth import make_traces as make_traces  # noqa: E402
 from ._rig.synth import raw_from_traces as raw_from_traces  # noqa: E402
@@ -88,6 +94,7 @@ from ._simulate import run_trace as run_trace  # noqa: E402
 from ._simulate import simulate as simulate  # noqa: E402
 from ._simulate import steady_speed_ratio as steady_speed_ratio  # noqa: E402
 from ._simulate import steady_trace as steady_trace  # noqa: E402
+from ._solve.solve import Options as Options  # noqa: E402
 from ._sweep import DesignGrid as DesignGrid  # noqa: E402
 from ._sweep import SweepResult as SweepResult  # noqa: E402
 from ._sweep import device_mesh as device_mesh  # noqa: E402
@@ -97,7 +104,33 @@ from ._sweep import read_designs as read_designs  # noqa: E402
 from ._sweep import stack_params as stack_params  # noqa: E402
 from ._sweep import sweep as sweep  # noqa: E402
 
+_PLOTS = (
+    "design_figure",
+    "draw_linkage",
+    "fit_figure",
+    "kinematics_figure",
+    "plot_cycles",
+    "pseudostatic_figure",
+    "save_figure",
+    "simulate_figure",
+    "trace_figure",
+)
+
+
+def __getattr__(name: str):
+    """Figures come from :mod:`bcvt_jax._plots`, imported (with matplotlib) on first use."""
+    if name in _PLOTS:
+        from . import _plots
+
+        return getattr(_plots, name)
+    raise AttributeError(f"module 'bcvt_jax' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_PLOTS))
+
+
 try:
-    __version__ = importlib.metadata.version("bcvt-jax")
-except importlib.metadata.PackageNotFoundError:  # running from a source tree
+    __version__ = _metadata.version("bcvt-jax")
+except _metadata.PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+local"

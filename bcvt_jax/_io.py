@@ -1,8 +1,10 @@
-"""Reading the project's CSV tables (header row, then numbers) with clear errors."""
+"""Files in and out: CSV tables read with clear errors, every output written whole or not at all."""
 
 from __future__ import annotations
 
 import io
+import os
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -47,3 +49,30 @@ def read_csv_columns(path, required: Sequence[str]) -> dict[str, np.ndarray]:
         row = int(np.argwhere(~np.isfinite(data))[0, 0]) + 2
         raise ParameterError(f"{path.name}: row {row} holds a NaN or infinite value")
     return {h: data[:, j] for j, h in enumerate(header)}
+
+
+def atomic_write(path: str | os.PathLike, data: bytes | str) -> None:
+    """Write a file whole or not at all (temporary file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    raw = data.encode() if isinstance(data, str) else data
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(raw)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; give it the usual mode
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_csv(path: str | Path, header: list[str], rows: np.ndarray, fmt: str = "%.10g") -> None:
+    """Write a CSV table whole or not at all."""
+    buf = io.StringIO()
+    np.savetxt(buf, np.atleast_2d(rows), delimiter=",", header=",".join(header),
+               comments="", fmt=fmt)
+    atomic_write(path, buf.getvalue())

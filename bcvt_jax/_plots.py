@@ -1,10 +1,16 @@
-"""Figures of the linkage, its kinematics and the pseudo-static curve (matplotlib)."""
+"""Every figure of the package (matplotlib, imported only when a figure is drawn):
+linkage, kinematics, pseudo-static and simulated curves, traces, rig cycles,
+fits and designs."""
 
 from __future__ import annotations
+
+import io
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
+from ._io import atomic_write
 from ._model.kinematics import fourbar, joint_positions, rocker_extremes
 from ._model.params import Params
 
@@ -146,3 +152,83 @@ def fit_figure(data, model, *, max_logs: int = 6):
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig
+
+
+def simulate_figure(rpm, brake_torque, speed_ratio):
+    """Settled speed ratio against input speed, one line per brake torque."""
+    rpm, brake_torque, speed_ratio = map(np.asarray, (rpm, brake_torque, speed_ratio))
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for tb in np.unique(brake_torque):
+        m = brake_torque == tb
+        ax.plot(rpm[m], speed_ratio[m], "o-", label=f"{tb:g} N m")
+    ax.set_xlabel("input speed [rpm]")
+    ax.set_ylabel("speed ratio (output / input) [-]")
+    ax.set_title("Steady-state speed ratio")
+    ax.legend(title="brake torque")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def trace_figure(tr, rpm: float, brake_torque: float):
+    """Steady cycles of one point (a :class:`~bcvt_jax.Trace`): clevis and housing
+    angles, output angle, clutch and brake torques over crank rotation."""
+    deg = np.degrees
+    th2 = deg(np.asarray(tr.th2)[:, 0])
+    x = th2 - th2[0]
+    fig, axs = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    axs[0].plot(x, deg(np.asarray(tr.th4k)[:, 0]), label="rigid clevis")
+    axs[0].plot(x, deg(np.asarray(tr.ths)[:, 0]), label="sprag housing")
+    axs[0].set_ylabel("angle [deg]")
+    axs[0].legend()
+    axs[1].plot(x, deg(np.asarray(tr.tho)), label="output angle")
+    axs[1].set_ylabel("output angle [deg]")
+    axs[2].plot(x, np.asarray(tr.clutch_torque)[:, 0], label="sprag clutch")
+    axs[2].plot(x, np.asarray(tr.brake_torque), label="brake")
+    axs[2].set_ylabel("torque [N m]")
+    axs[2].set_xlabel("crank rotation from cycle start [deg]")
+    axs[2].legend()
+    fig.suptitle(f"Steady cycles at {rpm:g} rpm, brake {brake_torque:g} N m")
+    return fig
+
+
+def plot_cycles(log, title: str | None = None):
+    """Figure of the cycles over crank angle (like the seed's figs. 73 and 76):
+    housing and output angles, speeds, link force and output torque."""
+    x = np.rad2deg(log.cycle("theta2"))
+    x = x - 360.0 * np.floor(x[:, :1] / 360.0 + 1e-9)
+    out = np.rad2deg(log.cycle("theta_out"))
+    panels = [
+        ("housing angle θ4 [deg]", [("θ4", np.rad2deg(log.cycle("theta4")))]),
+        ("output advance [deg]", [("θout − θout(cycle start)", out - out[:, :1])]),
+        ("speed [rad/s]", [("ω2 crank", log.cycle("omega2")), ("ω4 housing", log.cycle("omega4")),
+                           ("ωout output", log.cycle("omega_out"))]),
+        ("link force F3 [N]", [("F3", log.cycle("link_force"))]),
+        ("output torque [N m]", [("T out", log.cycle("output_torque"))]),
+    ]
+    fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(7.5, 10))
+    for ax, (label, series) in zip(axes, panels):
+        for i, (name, y) in enumerate(series):
+            colour = f"C{i}"
+            for k in range(log.n_cycles):
+                ax.plot(x[k], y[k], color=colour, lw=1, alpha=0.8,
+                        label=name if k == 0 else None)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        if len(series) > 1:
+            ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("crank angle θ2 within the cycle [deg]")
+    axes[-1].set_xlim(0, 360)
+    axes[0].set_title(title or (
+        f"{log.source}: {log.n_cycles} cycles, {log.rpm:.1f} rpm, "
+        f"brake {log.brake_torque:.2f} N m, speed ratio {log.speed_ratio:.4f}"), fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def save_figure(fig, path) -> None:
+    """Save a matplotlib figure whole or not at all (format from the suffix), and close it."""
+    path = Path(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format=path.suffix.lstrip(".") or "png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    atomic_write(path, buf.getvalue())

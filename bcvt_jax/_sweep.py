@@ -36,17 +36,19 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from ._errors import ParameterError, SolverError
+from ._errors import RESULTS, ParameterError, SolverError, failed
 from ._io import read_csv_columns
 from ._model.params import (
     CURVE_NAMES,
     PARAMETER_NAMES,
     SCALAR_NAMES,
     Params,
-    _suggest,
     params_from_dict,
+    suggest_name,
 )
 from ._model.pseudostatic import pseudostatic_speed_ratio
+from ._solve.orbit import settle
+from ._solve.solve import check_points, operating_point, split_options
 
 _LINKS = ("r1", "r2", "r3", "r4")
 _AXIS = "batch"
@@ -87,6 +89,7 @@ class SweepResult:
             (dynamic model: a stable periodic orbit, largest Floquet multiplier
             below 1; else the rig shows a period-2 or unsettled response).
         model: ``"dynamic"`` or ``"pseudostatic"``.
+        result: :class:`~bcvt_jax.RESULTS` of every pair, shape ``(n, m)``.
     """
 
     designs: DesignGrid
@@ -95,6 +98,7 @@ class SweepResult:
     speed_ratio: np.ndarray
     settled: np.ndarray
     model: str
+    result: RESULTS
 
     @property
     def n_failed(self) -> int:
@@ -133,7 +137,7 @@ def _check_names(names: Sequence[str], where: str) -> None:
         raise ParameterError(f"{where}: no parameters to vary")
     for name in names:
         if name not in PARAMETER_NAMES:
-            raise ParameterError(f"{where}: unknown parameter {name!r}{_suggest(name)}")
+            raise ParameterError(f"{where}: unknown parameter {name!r}{suggest_name(name)}")
         if name == "n_units":
             raise ParameterError(
                 f"{where}: n_units cannot vary within a sweep (it sets array shapes); "
@@ -219,21 +223,20 @@ def read_designs(path, base: Params | None = None) -> DesignGrid:
 
 
 def _pseudostatic(p: Params, rpm, brake_torque):
-    """(speed ratio, settled) without inertia: the ratio does not depend on ``rpm``."""
+    """(speed ratio, settled, result) without inertia: the ratio does not depend on ``rpm``."""
     del rpm
     r = pseudostatic_speed_ratio(p, brake_torque)
-    return r, jnp.isfinite(r)
+    ok = jnp.isfinite(r)
+    return r, ok, RESULTS.where(ok, RESULTS.successful, RESULTS.not_crank_rocker)
 
 
 def _dynamic(p: Params, rpm, brake_torque, **opts):
-    """(speed ratio, settled) on the periodic orbit, as ``steady_speed_ratio``, but a
-    failed solve gives NaN for that point alone instead of stopping the sweep."""
-    from ._simulate import _f, _operating_point, _raw_ratio, _split_opts
-
-    drive_opts, o = _split_opts(dict(opts))
-    q, drive = _operating_point(p, _f(rpm), _f(brake_torque), drive_opts)
-    r, orbit, failed = _raw_ratio(q, drive, o)
-    return jnp.where(failed, jnp.nan, r), ~failed & (orbit.multiplier < 1.0)
+    """(speed ratio, settled, result) on the periodic orbit, as ``steady_speed_ratio``,
+    but a failed solve gives NaN for that point alone instead of stopping the sweep."""
+    drive_opts, o = split_options(opts)
+    orb, _, r, result = settle(*operating_point(p, rpm, brake_torque, drive_opts), o)
+    bad = failed(result)
+    return jnp.where(bad, jnp.nan, r), ~bad & (orb.multiplier < 1.0), result
 
 
 def _model_fn(model: str, opts: tuple):
@@ -379,10 +382,10 @@ def sweep(
     m, n = rpm.size, designs.size
     if m == 0:
         raise ParameterError("no operating points to sweep")
-    if np.any(brake < 0):
-        raise ParameterError("brake torque must not be negative")
-    if model == "dynamic" and np.any(rpm <= 0):
-        raise ParameterError("rpm must be positive for the dynamic model")
+    if model == "dynamic":
+        check_points(rpm, brake)
+    elif np.any(~(brake >= 0)):
+        raise ParameterError("brake torque must be >= 0 N m and finite")
     key = tuple(sorted(opts.items()))
     mesh = device_mesh(devices)
     fn = _sharded(model, key, mesh)
@@ -390,7 +393,7 @@ def sweep(
     total = n * m
     size = chunk_plan(fn, host_params, total, mesh, model, chunk_size)
     sharding = NamedSharding(mesh, P(_AXIS))
-    ratio, settled = np.empty(total), np.empty(total, bool)
+    ratio, settled, code = np.empty(total), np.empty(total, bool), np.empty(total, np.int32)
 
     def launch(start):
         idx = np.minimum(np.arange(start, start + size), total - 1)  # pad with the last pair
@@ -406,7 +409,8 @@ def sweep(
             ahead = launch(nxt) if nxt is not None else None  # overlaps the gather below
             start, res = pending
             stop = min(start + size, total)
-            ratio[start:stop], settled[start:stop] = (_to_host(x)[: stop - start] for x in res)
+            ratio[start:stop], settled[start:stop], code[start:stop] = (
+                _to_host(x)[: stop - start] for x in jax.tree.leaves(res))
             bar.update(stop - start)
             pending = ahead
     except (jax.errors.JaxRuntimeError, eqx.EquinoxRuntimeError) as e:
@@ -418,7 +422,9 @@ def sweep(
     finally:
         bar.close()
     settled &= np.isfinite(ratio)
-    return SweepResult(designs, rpm, brake, ratio.reshape(n, m), settled.reshape(n, m), model)
+    result = jax.tree.unflatten(jax.tree.structure(RESULTS.successful), [code.reshape(n, m)])
+    return SweepResult(designs, rpm, brake, ratio.reshape(n, m), settled.reshape(n, m), model,
+                       result)
 
 
 def _progress_bar(total: int, model: str, enabled: bool):

@@ -1,6 +1,6 @@
 """The baseline a Python user would write: the smoothed model in numpy + scipy.
 
-The SAME smoothed-sprag model as ``bcvt_jax._model.dynamics.vector_field`` (MODEL.md
+The SAME smoothed-sprag model as ``bcvt_jax._model.dynamics.vector_field`` (docs/model.md
 section 2; constant crank speed, unit 0 at crank angle 0 at t = 0), written as
 a plain numpy right-hand side and integrated with ``scipy.integrate.solve_ivp``
 (LSODA or Radau, finite-difference Jacobian), one operating point after the

@@ -18,10 +18,16 @@ from pathlib import Path
 import numpy as np
 
 import bcvt_jax  # noqa: F401  (float64)
-from bcvt_jax._model.params import Params
-from bcvt_jax._rig.process import process_traces
-from bcvt_jax._rig.read import decode_raw, read_raw
-from bcvt_jax._rig.synth import SEED_RATE, raw_from_traces, rigid_traces, write_raw
+from bcvt_jax import (
+    SEED_RATE,
+    Params,
+    decode_raw,
+    process_traces,
+    raw_from_traces,
+    read_raw,
+    rigid_traces,
+    write_raw,
+)
 
 
 def main() -> None:

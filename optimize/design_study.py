@@ -20,8 +20,7 @@ import numpy as np
 matplotlib.use("Agg")
 
 import bcvt_jax as bcvt  # noqa: E402
-from bcvt_jax._cli._common import save_figure, write_csv  # noqa: E402
-from bcvt_jax._optimise.design import model_speed_ratio  # noqa: E402
+from bcvt_jax import model_speed_ratio, save_figure, write_csv  # noqa: E402
 
 
 def main():

@@ -16,7 +16,7 @@ import matplotlib
 matplotlib.use("Agg")
 
 import bcvt_jax as bcvt  # noqa: E402
-from bcvt_jax._optimise.identify import fit, prepare_logs  # noqa: E402
+from bcvt_jax import fit, prepare_logs
 
 ROOT = Path(__file__).parents[1]
 POINTS = [(r, t) for r in (200, 300, 400, 500) for t in ("0", "2.5", "5")]
@@ -47,7 +47,7 @@ def main():
                      fit={"logs": [str(f) for f in files], "iterations": r.steps,
                           "residual_norm": r.residual_norm})
     data = prepare_logs(logs, n_points=60)
-    from bcvt_jax._cli._common import save_figure
+    from bcvt_jax import save_figure
 
     save_figure(bcvt.fit_figure(data, r.model), Path(args.out).with_suffix(".png"))
     print(f"wrote {args.out} and its figure")

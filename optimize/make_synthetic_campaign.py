@@ -22,12 +22,20 @@ from pathlib import Path
 import numpy as np
 
 import bcvt_jax  # noqa: F401  (float64)
-from bcvt_jax._errors import SolverError
-from bcvt_jax._model.params import Params, atomic_write, save_params
-from bcvt_jax._rig.process import process_traces, write_processed
-from bcvt_jax._rig.read import RigCalibration, decode_raw
-from bcvt_jax._rig.synth import make_traces, raw_from_traces, write_raw
-from bcvt_jax._simulate import periodic_state
+from bcvt_jax import (
+    Params,
+    RigCalibration,
+    SolverError,
+    atomic_write,
+    decode_raw,
+    make_traces,
+    periodic_state,
+    process_traces,
+    raw_from_traces,
+    save_params,
+    write_processed,
+    write_raw,
+)
 
 TRUE_PARAMS = dict(bearing_tau0=0.11, bearing_tau_sat=0.21, c_spring=0.0025)
 # The seed's own index offsets (dbp.m: th2 - 211.19 deg, th4 + 126.966 deg).
@@ -93,7 +101,7 @@ def main() -> None:
             "skipped": [f"{r:g} rpm {t:g} N m: {why}" for r, t, why in skipped],
         },
     )
-    # The operating points as read back from the logs (FORMATS.md target-curve columns first).
+    # The operating points as read back from the logs (docs/formats.md target-curve columns first).
     atomic_write(out / "campaign.csv", "rpm,brake_torque,speed_ratio,rpm_read,brake_torque_read,"
                  "multiplier,warnings,processed,raw\n" + "".join(
                      f"{r:g},{t:g},{sr:.6f},{rr:.4f},{tt:.4f},{mu:.4f},{nw},{pf},{rf}\n"

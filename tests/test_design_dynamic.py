@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import bcvt_jax as bcvt
+from bcvt_jax import Options
 from bcvt_jax._optimise.design import (
     Constraints,
     Target,
@@ -15,7 +16,6 @@ from bcvt_jax._optimise.design import (
     model_speed_ratio,
 )
 from bcvt_jax._optimise.freeparams import free_set
-from bcvt_jax._simulate import Options
 
 SEED = bcvt.Params()
 KNOWN = SEED.replace(r2=0.032 * 1.2, k_spring=24.07 * 1.3)

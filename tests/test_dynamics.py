@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bcvt_jax import Params, fourbar, rocker_angle
+from bcvt_jax import Params, fourbar, rocker_angle, spring_torque
 from bcvt_jax._model.dynamics import (
     bearing_drag,
     brake_load,
@@ -13,7 +13,6 @@ from bcvt_jax._model.dynamics import (
     make_drive,
     ramp,
     rest_state,
-    spring_torque,
     torques,
     unit_phases,
     vector_field,

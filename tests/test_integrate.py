@@ -11,9 +11,9 @@ import pytest
 
 from bcvt_jax import Params, SolverError, run_trace
 from bcvt_jax._model.dynamics import rest_state
-from bcvt_jax._simulate import Options, _operating_point, _solve
 from bcvt_jax._solve.integrate import Config, _diffeqsolve, integrate
 from bcvt_jax._solve.rodas import Rodas4
+from bcvt_jax._solve.solve import Options, operating_point, solve
 
 
 def _stiff_vf(t, y, a):
@@ -55,12 +55,12 @@ def _advances(k_spring, c_spring, forward_mode):
     and the 10th at 200 rpm / 0 N m (one vmapped solve)."""
 
     def one(point):
-        p, drive = _operating_point(P.replace(k_spring=k_spring, c_spring=c_spring),
-                                    point[0], point[1], {})
+        p, drive = operating_point(P.replace(k_spring=k_spring, c_spring=c_spring),
+                                   point[0], point[1], {})
         T = 2 * jnp.pi / drive.w2
         k = jnp.round(3.0 / T)
         ts = jnp.stack([(k - 1) * T, k * T])
-        ys, _ = _solve(p, drive, rest_state(p, drive), ts[-1], ts, Options(), forward_mode)
+        ys, _ = solve(p, drive, rest_state(p, drive), ts[-1], ts, Options(), forward_mode)
         return (ys[1, 2] - ys[0, 2]) / (2 * jnp.pi)
 
     return jax.vmap(one)(POINTS)

@@ -1,4 +1,4 @@
-"""Four-bar kinematics against the closed forms and the seed's numbers (MODEL.md §1)."""
+"""Four-bar kinematics against the closed forms and the seed's numbers (docs/model.md §1)."""
 
 import jax
 import jax.numpy as jnp

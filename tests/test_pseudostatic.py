@@ -1,4 +1,4 @@
-"""Pseudo-static model (MODEL.md §3) against the seed's numbers and closed forms."""
+"""Pseudo-static model (docs/model.md §3) against the seed's numbers and closed forms."""
 
 import jax
 import jax.numpy as jnp

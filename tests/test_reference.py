@@ -1,8 +1,8 @@
 """Checks of the event-driven hard-switching reference itself (tests/reference).
 
-Against the MODEL.md kinematics table, the pseudo-static closed form in the
+Against the docs/model.md kinematics table, the pseudo-static closed form in the
 low-speed limit, the energy balance, the ideal-clutch invariants and the
-MODEL.md section 2 numbers.
+docs/model.md section 2 numbers.
 """
 
 import math
@@ -17,7 +17,8 @@ P = Params().to_dict()
 
 
 def _pseudo_static(brake):
-    """(swing - delta) / (2 pi), delta = (brake + bearing_tau0) / k_spring (MODEL.md section 3)."""
+    """(swing - delta) / (2 pi), delta = (brake + bearing_tau0) / k_spring
+    (docs/model.md section 3)."""
     th4, _ = rigid_clevis(P, 60.0, np.linspace(0.0, 1.0, 20001))
     swing = np.ptp(th4)
     return (swing - (brake + P["bearing_tau0"]) / P["k_spring"]) / (2.0 * math.pi)
@@ -111,7 +112,7 @@ def test_four_units_low_speed_follow_the_fastest():
 
 
 def test_two_engagements_at_200_rpm_only_in_the_transient():
-    # MODEL.md section 2: with the seed defaults a second engagement per cycle
+    # docs/model.md section 2: with the seed defaults a second engagement per cycle
     # shows in the run-up only (found: cycles 0, 2 and 5 of 0 N m), one at steady state.
     r = simulate_hard(P, 200, 0.0, 3.0)
     cycle = [int(s.t // r.period) for s in r.switches if s.kind == "engage"]
@@ -121,7 +122,7 @@ def test_two_engagements_at_200_rpm_only_in_the_transient():
 
 
 def test_model_md_after_three_seconds():
-    # MODEL.md section 2: 0.045 (600 rpm, 7 N m) and 0.30 (350 rpm, 0 N m)
+    # docs/model.md section 2: 0.045 (600 rpm, 7 N m) and 0.30 (350 rpm, 0 N m)
     # "after 3 s": reproduced as the mean over the second half of a 3 s run
     # from rest (0.0453 and 0.3018 here; the last crank cycle gives 0.0493 and
     # 0.3197, the still-rising transient).

@@ -12,7 +12,6 @@ import bcvt_jax._cli as cli
 from bcvt_jax import LogFormatError, ParameterError
 from bcvt_jax._model.params import Params
 from bcvt_jax._rig.process import (
-    fft_lowpass,
     process_traces,
     read_log,
     write_processed,
@@ -24,8 +23,8 @@ from bcvt_jax._rig.read import (
     load_rig,
     quadrature_counts,
     rig_calibration,
-    savgol_derivative,
 )
+from bcvt_jax._rig.signal import fft_lowpass, savgol_derivative
 from bcvt_jax._rig.synth import make_traces, raw_from_traces
 
 ROOT = Path(__file__).resolve().parents[1]

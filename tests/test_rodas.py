@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bcvt_jax._solve.rodas import Rodas4, _lu_factor, _lu_solve
+from bcvt_jax._solve.rodas import Rodas4, lu_factor, lu_solve
 
 # y' = A y + g(t): eigenvalues -1 and -1e4 (stiff), forced; exact solution known
 _A = jnp.array([[-1.0, 0.0], [1e4 - 1.0, -1e4]])
@@ -68,6 +68,6 @@ def test_unrolled_lu_solves_like_numpy(n):
         a[:10, 0, 0] = 0.0  # needs a row exchange
         a[10:20] = np.triu(a[10:20])[:, ::-1]  # anti-triangular: pivots on every column
     b = rng.normal(size=(50, n))
-    x = jax.vmap(lambda m, r: _lu_solve(_lu_factor(m), r))(jnp.asarray(a), jnp.asarray(b))
+    x = jax.vmap(lambda m, r: lu_solve(lu_factor(m), r))(jnp.asarray(a), jnp.asarray(b))
     want = np.linalg.solve(a, b[..., None])[..., 0]
     np.testing.assert_allclose(np.asarray(x), want, rtol=1e-9, atol=1e-9)

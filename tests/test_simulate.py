@@ -1,6 +1,6 @@
 """The dynamic simulation against independent checks: the event-driven
 hard-switching reference, the pseudo-static closed form, energy balance,
-finite differences and the seed's qualitative facts (MODEL.md section 2).
+finite differences and the seed's qualitative facts (docs/model.md section 2).
 
 One vmapped seed-grid solve (module fixture) serves several tests, so the
 suite compiles each solve only a few times.
@@ -70,14 +70,14 @@ def test_gap_to_reference_shrinks_as_kappa_grows(grid, reference_window):
 
 
 def test_reported_ratio_is_settled_not_the_3s_transient(grid):
-    # MODEL.md: 600 rpm / 7 N m settles at about 0.055 after ~200 cycles,
+    # docs/model.md: 600 rpm / 7 N m settles at about 0.055 after ~200 cycles,
     # while 3 s from rest still give about 0.045-0.05
     steady = _at(grid, "speed_ratio", 600.0, 7.0)
     window = _at(grid, "window_speed_ratio", 600.0, 7.0)
     assert steady == pytest.approx(0.055, abs=0.0015)
     assert window < 0.050
     assert _at(grid, "settled", 600.0, 7.0)
-    # 350 rpm / 0 N m: 0.37 at steady state (checked with the reference in MODEL.md)
+    # 350 rpm / 0 N m: 0.37 at steady state (checked with the reference in docs/model.md)
 
 
 @pytest.mark.slow
@@ -101,7 +101,7 @@ def test_seed_qualitative_facts(grid):
     assert rise[0.0] > rise[2.5] > rise[5.0] > 10 * rise[7.0]
     assert rise[2.5] < 0.6 * rise[0.0]
     assert ratio[600.0, 7.0] < ratio[350.0, 7.0]  # at 7 N m it falls at high speed
-    # one engagement per cycle at steady state at 200 rpm (MODEL.md)
+    # one engagement per cycle at steady state at 200 rpm (docs/model.md)
     assert _at(grid, "n_engagements", 200.0, 0.0)[0] == 1
 
 

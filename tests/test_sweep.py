@@ -100,7 +100,7 @@ def test_pseudostatic_sweep_matches_pointwise_calls_and_seed():
         ref = [float(bj.pseudostatic_speed_ratio(p, t)) for t in torque]
         np.testing.assert_allclose(res.speed_ratio[i], ref, rtol=0, atol=1e-15)
     seed = res.speed_ratio[3]  # r2 = 0.032, k_spring = 24.07: the seed's design
-    np.testing.assert_allclose(seed[:2], [0.05771, 0.04118], atol=5e-5)  # MODEL.md table
+    np.testing.assert_allclose(seed[:2], [0.05771, 0.04118], atol=5e-5)  # docs/model.md table
     assert np.all(np.diff(res.speed_ratio, axis=1) <= 0)  # falls with load
 
 
@@ -179,7 +179,7 @@ SHARDED_DYNAMIC = """
     import bcvt_jax as bj
 
     g = bj.grid_designs({"k_spring": [18.0, 24.07, 30.0]})
-    rpm, tq = np.array([300.0]), np.array([2.5])  # loaded: settles (MODEL.md)
+    rpm, tq = np.array([300.0]), np.array([2.5])  # loaded: settles (docs/model.md)
     one = bj.sweep(g, rpm, tq, model="dynamic", devices=jax.devices()[:1])
     four = bj.sweep(g, rpm, tq, model="dynamic")  # 3 pairs on 4 devices: one padded
     print(json.dumps({"one": one.speed_ratio.tolist(), "four": four.speed_ratio.tolist(),

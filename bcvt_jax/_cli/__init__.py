@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .._errors import BcvtError
+    from .. import BcvtError
 
     args = build_parser().parse_args(argv)
     try:

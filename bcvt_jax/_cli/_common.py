@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import io
 from pathlib import Path
 
 import numpy as np
 
-from .._errors import BcvtError
-from .._model.params import Params, atomic_write, load_params
+from .. import BcvtError, Params, load_params, write_csv  # noqa: F401  (write_csv: for subcommands)
 
 
 def number_list(text: str) -> np.ndarray:
@@ -42,14 +40,6 @@ def params_from_args(args: argparse.Namespace) -> Params:
     return load_params(args.params)
 
 
-def write_csv(path: str | Path, header: list[str], rows: np.ndarray, fmt: str = "%.10g") -> None:
-    """Write a CSV table whole or not at all."""
-    buf = io.StringIO()
-    np.savetxt(buf, np.atleast_2d(rows), delimiter=",", header=",".join(header),
-               comments="", fmt=fmt)
-    atomic_write(path, buf.getvalue())
-
-
 def print_table(header: list[str], rows: np.ndarray, fmt: str = "{:.6g}") -> None:
     widths = [max(12, len(h) + 2) for h in header]
     print("".join(f"{h:>{w}}" for h, w in zip(header, widths)))
@@ -57,12 +47,11 @@ def print_table(header: list[str], rows: np.ndarray, fmt: str = "{:.6g}") -> Non
         print("".join(f"{fmt.format(v):>{w}}" for v, w in zip(row, widths)))
 
 
-def save_figure(fig, path: str | Path) -> None:
-    """Save a matplotlib figure whole or not at all."""
-    path = Path(path)
-    buf = io.BytesIO()
-    fig.savefig(buf, format=path.suffix.lstrip(".") or "png", dpi=120, bbox_inches="tight")
-    atomic_write(path, buf.getvalue())
+def save_figure(fig, path) -> None:
+    """:func:`bcvt_jax.save_figure` (imports matplotlib only when a figure is saved)."""
+    from .. import save_figure as save
+
+    save(fig, path)
 
 
 def figure_path(args: argparse.Namespace) -> Path | None:

@@ -52,9 +52,15 @@ def run(args) -> None:
 
     matplotlib.use("Agg")
 
-    from .._model.params import Params, read_parameter_file, save_params
-    from .._optimise.design import Constraints, design, read_target
-    from .._plots import design_figure
+    from .. import (
+        Constraints,
+        Params,
+        design,
+        design_figure,
+        read_parameter_file,
+        read_target,
+        save_params,
+    )
 
     if args.params:
         start, tables = read_parameter_file(args.params)

@@ -39,11 +39,16 @@ def run(args) -> None:
 
     matplotlib.use("Agg")
 
-    from .._model.params import Params, read_parameter_file, save_params
-    from .._optimise.identify import fit, prepare_logs
-    from .._plots import fit_figure
-    from .._rig.process import read_log
-    from .._rig.read import rig_calibration
+    from .. import (
+        Params,
+        fit,
+        fit_figure,
+        prepare_logs,
+        read_log,
+        read_parameter_file,
+        rig_calibration,
+        save_params,
+    )
 
     start, tables = read_parameter_file(args.params) if args.params else (Params(), {})
     rig = rig_calibration(tables.get("rig"))

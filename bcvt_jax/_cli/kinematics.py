@@ -24,8 +24,7 @@ def run(args) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
-    from .._model.kinematics import fourbar, grashof_class, rocker_extremes
-    from .._plots import kinematics_figure
+    from .. import fourbar, grashof_class, kinematics_figure, rocker_extremes
 
     params = _common.params_from_args(args)
     th2_deg = np.arange(0.0, 360.0, 1.0)

@@ -6,8 +6,7 @@ import argparse
 import sys
 import warnings
 
-from .._rig.process import plot_cycles, read_log, write_processed
-from .._rig.read import RigLogWarning, load_rig
+from .. import RigLogWarning, load_rig, read_log, write_processed
 from ._common import add_output_options, add_params_option, figure_path, require, save_figure
 
 
@@ -60,6 +59,8 @@ def run(args: argparse.Namespace) -> None:
     fig_path = figure_path(args)
     if fig_path is not None:
         import matplotlib.pyplot as plt
+
+        from .. import plot_cycles
 
         fig = plot_cycles(log)
         save_figure(fig, fig_path)

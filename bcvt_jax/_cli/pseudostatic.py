@@ -29,9 +29,7 @@ def run(args) -> None:
     matplotlib.use("Agg")
     import jax.numpy as jnp
 
-    from .._model.params import validate
-    from .._model.pseudostatic import engagement_crank_angle, pseudostatic_speed_ratio
-    from .._plots import pseudostatic_figure
+    from .. import engagement_crank_angle, pseudostatic_figure, pseudostatic_speed_ratio, validate
 
     params = _common.params_from_args(args)
     if args.units is not None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._errors import BcvtError
+from .. import BcvtError
 from ._common import (
     add_params_option,
     number_list,
@@ -90,7 +90,7 @@ def _params(args):
 def run(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
-    from .._simulate import simulate
+    from .. import simulate
 
     p = _params(args)
     rpm, torque = np.asarray(args.rpm, float), np.asarray(args.torque, float)
@@ -131,26 +131,14 @@ def _path(given: str, out: str | None, suffix: str, default: str) -> Path:
 
 
 def _plot(rows, path: Path) -> None:
-    import matplotlib.pyplot as plt
+    from .. import simulate_figure
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for tb in np.unique(rows[:, 1]):
-        m = rows[:, 1] == tb
-        ax.plot(rows[m, 0], rows[m, 2], "o-", label=f"{tb:g} N m")
-    ax.set_xlabel("input speed [rpm]")
-    ax.set_ylabel("speed ratio (output / input) [-]")
-    ax.set_title("Steady-state speed ratio")
-    ax.legend(title="brake torque")
-    ax.grid(alpha=0.3)
-    save_figure(fig, path)
-    plt.close(fig)
+    save_figure(simulate_figure(rows[:, 0], rows[:, 1], rows[:, 2]), path)
     print(f"figure: {path}")
 
 
 def _trace(p, point, out: str | None) -> None:
-    import matplotlib.pyplot as plt
-
-    from .._simulate import steady_trace
+    from .. import steady_trace, trace_figure
 
     rpm, tb = point
     if rpm <= 0 or tb < 0:
@@ -167,20 +155,7 @@ def _trace(p, point, out: str | None) -> None:
     csv = stem.parent / f"{stem.name}_trace.csv"
     write_csv(csv, ["t", "theta2", "theta4", "theta_out", "link_force", "output_torque"], table)
 
-    fig, axs = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
-    axs[0].plot(th2 - th2[0], deg(np.asarray(tr.th4k)[:, 0]), label="rigid clevis")
-    axs[0].plot(th2 - th2[0], deg(np.asarray(tr.ths)[:, 0]), label="sprag housing")
-    axs[0].set_ylabel("angle [deg]")
-    axs[0].legend()
-    axs[1].plot(th2 - th2[0], deg(np.asarray(tr.tho)), label="output angle")
-    axs[1].set_ylabel("output angle [deg]")
-    axs[2].plot(th2 - th2[0], np.asarray(tr.clutch_torque)[:, 0], label="sprag clutch")
-    axs[2].plot(th2 - th2[0], np.asarray(tr.brake_torque), label="brake")
-    axs[2].set_ylabel("torque [N m]")
-    axs[2].set_xlabel("crank rotation from cycle start [deg]")
-    axs[2].legend()
-    fig.suptitle(f"Steady cycles at {rpm:g} rpm, brake {tb:g} N m")
+    fig = trace_figure(tr, rpm, tb)
     png = stem.parent / f"{stem.name}_trace.png"
     save_figure(fig, png)
-    plt.close(fig)
     print(f"trace: {csv}, {png}")

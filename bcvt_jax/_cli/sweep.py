@@ -71,14 +71,14 @@ def _grid_axes(items: list[str]) -> dict:
 def run(args) -> None:
     import numpy as np
 
-    from .._sweep import grid_designs, init_distributed, read_designs, sweep
+    from .. import grid_designs, init_distributed, read_designs, sweep
 
     distributed = args.distributed or args.coordinator is not None
     if distributed:  # before anything else touches a device
         init_distributed(args.coordinator, args.num_processes, args.process_id)
     import jax
 
-    from .._model.params import validate
+    from .. import validate
 
     base = _common.params_from_args(args)
     if args.units is not None:

@@ -6,14 +6,16 @@ import argparse
 import itertools
 from pathlib import Path
 
-from .._rig.process import process_traces, write_processed
-from .._rig.read import decode_raw, load_rig
-from .._rig.synth import (
+from .. import (
     FORCE_SNR_DB,
     SEED_RATE,
     TORQUE_SNR_DB,
+    decode_raw,
+    load_rig,
     make_traces,
+    process_traces,
     raw_from_traces,
+    write_processed,
     write_raw,
 )
 from ._common import add_params_option, number_list, require

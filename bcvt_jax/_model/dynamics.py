@@ -1,4 +1,4 @@
-"""Dynamic model of the Beale CVT (MODEL.md section 2): force laws and vector field.
+"""Dynamic model of the Beale CVT (docs/model.md section 2): force laws and vector field.
 
 ``n`` sprag units share one output shaft. Unit ``i`` is driven by its own crank
 throw at crank angle ``th2 + 2 pi i / n``; its clevis follows the rigid
@@ -37,6 +37,7 @@ import jax.numpy as jnp
 
 from .kinematics import rocker_motion
 from .params import Params
+from .spring import spring_torque
 
 
 class Drive(eqx.Module):
@@ -86,21 +87,6 @@ def clevis(p: Params, drive: Drive, t):
     th2, dth2 = drive.crank(t)
     th4, k24 = rocker_motion(p, th2 + unit_phases(p.n_units))
     return th4, k24 * dth2
-
-
-def spring_torque(p: Params, deflection, rate):
-    """Torque of the beam spring on the housing [N m]: linear ``k_spring`` or
-    the tabulated curve (odd in deflection, linear beyond its last point),
-    plus viscous damping ``c_spring * rate``."""
-    if p.spring_deflection is None:
-        elastic = p.k_spring * deflection
-    else:
-        d, tq = p.spring_deflection, p.spring_torque
-        a = jnp.abs(deflection)
-        slope = (tq[-1] - tq[-2]) / (d[-1] - d[-2])
-        inside = jnp.interp(a, d, tq)
-        elastic = jnp.sign(deflection) * jnp.where(a > d[-1], tq[-1] + slope * (a - d[-1]), inside)
-    return elastic + p.c_spring * rate
 
 
 def bearing_drag(p: Params, wo):
@@ -168,3 +154,19 @@ def rest_state(p: Params, drive: Drive):
     th4k, _ = clevis(p, drive, jnp.asarray(0.0))
     z = jnp.zeros(p.n_units)
     return jnp.concatenate([th4k, z, jnp.zeros(2)])
+
+
+def to_state(p: Params, drive: Drive, x, t):
+    """Full state at time ``t`` [s] from the reduced state ``x = (th4k - ths, ws, wo)``
+    (spring deflections [rad], housing speeds [rad/s], output speed [rad/s]);
+    the output angle is 0."""
+    n = p.n_units
+    th4k, _ = clevis(p, drive, t)
+    return jnp.concatenate([th4k - x[:n], x[n : 2 * n], jnp.zeros(1), x[2 * n :]])
+
+
+def to_reduced(p: Params, drive: Drive, y, t):
+    """The reduced state ``(th4k - ths, ws, wo)`` of the full state ``y`` at time ``t``."""
+    ths, ws, _, wo = split_state(p, y)
+    th4k, _ = clevis(p, drive, t)
+    return jnp.concatenate([th4k - ths, ws, wo[None]])

@@ -1,4 +1,4 @@
-"""Rigid four-bar kinematics of the crank-rocker (MODEL.md section 1).
+"""Rigid four-bar kinematics of the crank-rocker (docs/model.md section 1).
 
 O2 at the origin, O4 at (r1, 0); angles in radians from +x, counter-clockwise.
 Everything here is a pure function of :class:`~bcvt_jax.Params` and the crank
@@ -81,7 +81,7 @@ def fourbar(p: Params, th2, branch: int = 1) -> FourBar:
 
 
 def loop_closure_residual(p: Params, th2, th3, th4):
-    """The two loop-closure equations (MODEL.md), [m]; zero on the linkage."""
+    """The two loop-closure equations (docs/model.md), [m]; zero on the linkage."""
     f1 = p.r1 + p.r4 * jnp.cos(th4) - p.r2 * jnp.cos(th2) - p.r3 * jnp.cos(th3)
     f2 = p.r4 * jnp.sin(th4) - p.r2 * jnp.sin(th2) - p.r3 * jnp.sin(th3)
     return f1, f2

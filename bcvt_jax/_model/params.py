@@ -1,6 +1,6 @@
 """Parameters of the Beale CVT: one pytree, seed defaults, validation, TOML files.
 
-Every name is a canonical name of ``MODEL.md`` section 4 (or one of the
+Every name is a canonical name of ``docs/model.md`` section 4 (or one of the
 documented extensions below) and every value is in SI units. :class:`Params`
 is an ``equinox.Module``: its floating-point fields are JAX leaves, so a whole
 parameter set can be passed through ``jit``, differentiated with ``grad`` and
@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tempfile
 import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -24,6 +23,7 @@ import numpy as np
 import tomli_w
 
 from .._errors import LinkageError, ParameterError
+from .._io import atomic_write
 
 
 def _scalar(x):
@@ -105,7 +105,7 @@ class Params(eqx.Module):
         """A copy with some values changed, e.g. ``p.replace(k_spring=30.0)``."""
         unknown = [k for k in changes if k not in PARAMETER_NAMES]
         if unknown:
-            raise ParameterError(f"unknown parameter {unknown[0]!r}{_suggest(unknown[0])}")
+            raise ParameterError(f"unknown parameter {unknown[0]!r}{suggest_name(unknown[0])}")
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
@@ -153,7 +153,7 @@ KNOWN_TABLES = ("params", "sources", "rig", "uncertainty", "correlation", "fit",
                 "constraints", "synthetic")
 
 
-def _suggest(name: str) -> str:
+def suggest_name(name: str) -> str:
     import difflib
 
     close = difflib.get_close_matches(name, PARAMETER_NAMES, n=1)
@@ -178,7 +178,7 @@ def params_from_dict(values: Mapping[str, Any], base: Params | None = None) -> P
     changes: dict[str, Any] = {}
     for name, value in values.items():
         if name not in PARAMETER_NAMES:
-            raise ParameterError(f"unknown parameter {name!r}{_suggest(name)}")
+            raise ParameterError(f"unknown parameter {name!r}{suggest_name(name)}")
         if name == "n_units":
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ParameterError(f"parameter 'n_units' must be a whole number, got {value!r}")
@@ -287,25 +287,6 @@ def read_parameter_file(path: str | os.PathLike) -> tuple[Params, dict[str, Any]
 def load_params(path: str | os.PathLike | None = None) -> Params:
     """The parameters of a TOML file (``None``: the seed defaults)."""
     return Params() if path is None else read_parameter_file(path)[0]
-
-
-def atomic_write(path: str | os.PathLike, data: bytes | str) -> None:
-    """Write a file whole or not at all (temporary file, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    raw = data.encode() if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(raw)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; give it the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def save_params(path: str | os.PathLike, p: Params, **tables: Mapping[str, Any]) -> None:

@@ -1,4 +1,4 @@
-"""Pseudo-static model of the Beale CVT (MODEL.md section 3, seed chapter 4).
+"""Pseudo-static model of the Beale CVT (docs/model.md section 3, seed chapter 4).
 
 Inertia and damping are ignored. The output asks for the torque
 ``T = brake_torque + bearing_tau0`` (bearing drag at creeping speed). A unit's

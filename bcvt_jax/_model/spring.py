@@ -19,12 +19,16 @@ def _interp_extrapolate(x, xp, fp):
     return jnp.where(x > xp[-1], fp[-1] + slope * (x - xp[-1]), jnp.interp(x, xp, fp))
 
 
-def spring_torque(p: Params, deflection):
-    """Spring torque [N m] at ``deflection`` [rad] >= 0 (odd-symmetric below 0)."""
+def spring_torque(p: Params, deflection, rate=0.0):
+    """Torque of the beam spring on the housing [N m] at ``deflection`` [rad]
+    (odd in deflection) and deflection ``rate`` [rad/s]: linear ``k_spring`` or
+    the tabulated curve, plus viscous damping ``c_spring * rate``."""
     if p.spring_deflection is None:
-        return p.k_spring * deflection
-    mag = _interp_extrapolate(jnp.abs(deflection), p.spring_deflection, p.spring_torque)
-    return jnp.sign(deflection) * mag
+        elastic = p.k_spring * deflection
+    else:
+        mag = _interp_extrapolate(jnp.abs(deflection), p.spring_deflection, p.spring_torque)
+        elastic = jnp.sign(deflection) * mag
+    return elastic + p.c_spring * rate
 
 
 def spring_deflection(p: Params, torque):

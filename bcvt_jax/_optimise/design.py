@@ -26,19 +26,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import FitError, ParameterError
+from .._errors import RESULTS, FitError, ParameterError, failed
 from .._io import read_csv_columns
 from .._model.kinematics import fourbar, is_crank_rocker, rocker_extremes
 from .._model.params import Params
 from .._model.pseudostatic import pseudostatic_speed_ratio, torque_demand
 from .._model.spring import beam_stress, spring_deflection
-from .._simulate import Options
-from .._solve.orbit import steady_ratio
+from .._solve.orbit import settle
+from .._solve.solve import Options, operating_point
 from .freeparams import FreeSet, free_set
 from .lsq import least_squares
 
 DEFAULT_FREE = ("r1", "r2", "r3", "r4", "k_spring")
-_FAILED = 10.0  # residual given to a target point whose solve failed (misfit of 10 ranges)
 LINKS = ("r1", "r2", "r3", "r4")
 
 
@@ -127,9 +126,13 @@ def model_speed_ratio(p: Params, target: Target, model: str = "dynamic",
         seed = Params()
         safe = eqx.tree_at(lambda q: [q.r1, q.r2, q.r3, q.r4], p,
                            [jnp.where(ok, getattr(p, n), getattr(seed, n)) for n in LINKS])
-        ratio, failed = jax.vmap(lambda w, t: steady_ratio(safe, w, t, options))(
-            target.rpm, target.brake_torque)
-        return jnp.where(failed | ~ok, jnp.nan, ratio)
+        def one(rpm, torque):
+            _, _, ratio, result = settle(*operating_point(safe, rpm, torque), options,
+                                         forward_mode=True)
+            return jnp.where(failed(result), jnp.nan, ratio)
+
+        ratio = jax.vmap(one)(target.rpm, target.brake_torque)
+        return jnp.where(ok, ratio, jnp.nan)
     raise ParameterError(f"unknown model {model!r} (use 'dynamic' or 'pseudostatic')")
 
 
@@ -172,6 +175,8 @@ class DesignResult(eqx.Module):
         binding: names of constraints that are active (margin below 1 %).
         feasible: every constraint holds.
         steps: solver steps of the best start.
+        result: :class:`~bcvt_jax.RESULTS`: ``successful``, or ``infeasible``
+            when the best design breaks a constraint or misses the tolerance.
     """
 
     params: Params
@@ -181,6 +186,7 @@ class DesignResult(eqx.Module):
     binding: tuple
     feasible: bool
     steps: int
+    result: RESULTS
 
 
 def _target_scale(target: Target):
@@ -201,21 +207,22 @@ def design(
     max_steps: int = 60,
     tolerance: float = 0.02,
     progress: bool = True,
+    throw: bool = True,
 ) -> DesignResult:
     """Find free parameter values whose speed ratios follow ``target``.
 
     Runs Levenberg-Marquardt from ``start`` and ``n_starts - 1`` random points
     in the bounds (one vmapped batch), with penalty weights raised until the
-    best design is feasible. Raises :class:`FitError` when no feasible design
-    meets the target within ``tolerance`` (RMS, fraction of the target's
-    range), naming the binding constraints.
+    best design is feasible. When no feasible design meets the target within
+    ``tolerance`` (RMS, fraction of the target's range), raises
+    :class:`FitError` naming the binding constraints (the best design found
+    is its ``result`` attribute), or with ``throw=False`` returns that design
+    with ``result = RESULTS.infeasible``.
     """
     fs = free_set(free, start, constraints.bounds())
     scale = _target_scale(target)
     y_start = fs.to_y(start)
-    key = jax.random.PRNGKey(seed)
-    y0 = jnp.concatenate([y_start[None], y_start[None] + jax.random.normal(
-        key, (max(n_starts, 1) - 1, len(fs.names)))], axis=0)
+    y0 = fs.starts(start, n_starts, seed)
 
     def margins_of(y):
         return constraint_margins(fs.to_params(start, y), target, constraints)
@@ -233,7 +240,7 @@ def design(
             break
         y0 = res.y_all  # continue every start with a stiffer penalty
     return _result(fs, start, target, constraints, res.y, res.aux, int(res.steps), scale,
-                   tolerance)
+                   tolerance, throw)
 
 
 class _Problem(eqx.Module):
@@ -256,25 +263,26 @@ def _residuals_and_ratio(y, pb: _Problem):
     p = pb.fs.to_params(pb.start, y)
     achieved = model_speed_ratio(p, pb.target, pb.model, pb.options)
     err = (achieved - pb.target.speed_ratio) / pb.scale
-    err = jnp.where(jnp.isfinite(err), err, _FAILED)  # a failed solve reads as a bad design
     g = jnp.stack(list(constraint_margins(p, pb.target, pb.constraints).values()))
     # A faint pull towards the start picks, among designs that meet the target
     # equally well, the one closest to the designer's starting point.
     pull = 1e-4 * (y - pb.y_start) / np.sqrt(y.size)
     res = jnp.concatenate([err / np.sqrt(err.size), pull,
                            jnp.sqrt(pb.weight) * jax.nn.relu(tight - g)])
-    return res, achieved
+    return res, achieved  # NaN where a point failed: least_squares rejects that design
 
 
-def _result(fs, start, target, c, y, achieved, steps, scale, tolerance) -> DesignResult:
+def _result(fs, start, target, c, y, achieved, steps, scale, tolerance, throw) -> DesignResult:
     p = fs.to_params(start, y)
     rms = float(jnp.sqrt(jnp.mean((achieved - target.speed_ratio) ** 2)) / scale)
     margins = {k: float(v) for k, v in constraint_margins(p, target, c).items()}
     binding = tuple(k for k, v in margins.items() if v < 1e-2)
     feasible = all(v >= 0 for v in margins.values())
+    ok = feasible and rms <= tolerance
     result = DesignResult(params=p, achieved=achieved, rms_error=rms, margins=margins,
-                          binding=binding, feasible=feasible, steps=steps)
-    if not feasible or rms > tolerance:
+                          binding=binding, feasible=feasible, steps=steps,
+                          result=RESULTS.successful if ok else RESULTS.infeasible)
+    if not ok and throw:
         violated = [k for k, v in margins.items() if v < 0]
         why = (f"violates {', '.join(violated)}" if violated else
                f"binding: {', '.join(binding)}" if binding else

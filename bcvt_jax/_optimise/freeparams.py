@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import ParameterError
-from .._model.params import CURVE_NAMES, PARAMETER_NAMES, Params, _suggest
+from .._model.params import CURVE_NAMES, PARAMETER_NAMES, Params, suggest_name
 
 #: Default bounds as factors of the starting value, unless given.
 DEFAULT_SPAN = 10.0
@@ -50,6 +50,25 @@ class FreeSet(eqx.Module):
     def describe(self, p: Params) -> str:
         return "  ".join(f"{n}={float(getattr(p, n)):.5g}" for n in self.names)
 
+    def starts(self, start: Params, n_starts: int, seed: int = 0, spread: float = 1.0):
+        """Starting points in the transformed space, shape (n_starts, n): ``start``
+        first, then normal perturbations of standard deviation ``spread``."""
+        y = self.to_y(start)
+        noise = spread * jax.random.normal(jax.random.PRNGKey(seed),
+                                           (max(n_starts, 1) - 1, len(self.names)))
+        return jnp.concatenate([y[None], y[None] + noise])
+
+    def table(self, start: Params, found: Params, stderr: Mapping[str, float] | None = None,
+              found_label: str = "found") -> str:
+        """The free parameters' start and found values (and standard errors) as a
+        text table, one row per parameter."""
+        head = f"{'parameter':>16} {'start':>12} {found_label:>12}"
+        rows = [head + (f" {'std error':>12}" if stderr is not None else "")]
+        for n in self.names:
+            row = f"{n:>16} {float(getattr(start, n)):12.5g} {float(getattr(found, n)):12.5g}"
+            rows.append(row + (f" {stderr[n]:12.3g}" if stderr is not None else ""))
+        return "\n".join(rows)
+
     def dx_dy(self, y):
         """Derivative of each physical value by its coordinate (for standard errors)."""
         log_lo, log_hi = np.log(self.lo), np.log(self.hi)
@@ -75,7 +94,7 @@ def free_set(
     lo, hi = [], []
     for n in names:
         if n not in PARAMETER_NAMES:
-            raise ParameterError(f"unknown free parameter {n!r}{_suggest(n)}")
+            raise ParameterError(f"unknown free parameter {n!r}{suggest_name(n)}")
         if n in CURVE_NAMES or n == "n_units":
             raise ParameterError(f"parameter {n!r} cannot be freed (it is not a scalar value)")
         if names.count(n) > 1:

@@ -30,17 +30,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import FitError
+from .._errors import RESULTS, FitError, failed
+from .._model.dynamics import rest_state
 from .._model.params import Params
-from .._rig.read import savgol_coefficients
-from .._solve.orbit import trace
+from .._rig.signal import cycle_speed
+from .._solve.orbit import settle
+from .._solve.solve import Options, operating_point, run
 from .freeparams import FreeSet, free_set
 from .lsq import evaluate, least_squares
 
 DEFAULT_FREE = ("bearing_tau0", "bearing_tau_sat", "c_spring")
 #: Channels compared per log; housing angle and output torque are optional.
 CHANNELS = ("omega_out", "theta_out", "theta4")
-_FAILED = 10.0  # residual given to samples of a log whose solve failed
 # N m: a log whose mean brake torque reads within this of zero ran unloaded (brake
 # released). The gauge noise leaves a few hundredths of a N m in the mean, which
 # taken literally shifts an unloaded speed ratio by ~0.3 % and biased the fitted
@@ -78,16 +79,6 @@ class LogData(eqx.Module):
     window: str = eqx.field(static=True, default="steady")
     pick: tuple[int, ...] = eqx.field(static=True, default=())
     savgol: tuple[int, int] = eqx.field(static=True, default=(25, 3))
-
-
-def cycle_speed(theta, advance, period, savgol=(25, 3)):
-    """Speed [rad/s] of an angle sampled at ``k`` even instants of a periodic cycle
-    (``theta[k]`` would be ``theta[0] + advance``) by the Savitzky-Golay
-    derivative of ``savgol = (window, order)``, taken around the cycle."""
-    h, k = savgol[0] // 2, theta.shape[-1]
-    coef = jnp.asarray(savgol_coefficients(*savgol)[1])
-    ext = jnp.concatenate([theta[-h:] - advance, theta, theta[:h] + advance])
-    return jnp.convolve(ext, coef[::-1], mode="valid") * (k / period)
 
 
 def _mean_cycle(log, savgol):
@@ -150,6 +141,19 @@ def prepare_logs(logs: Sequence, *, window: str = "steady", n_points: int = 100,
     )
 
 
+def model_trace(p: Params, rpm, brake_torque, ts, *, steady: bool, o: Options = Options()):
+    """Model trace at times ``ts`` [s], on the periodic orbit (``steady``; t = 0 at a
+    cycle start, output angle 0 there) or from rest at t = 0; with the steady speed
+    ratio (NaN from rest) and the result. Forward-mode differentiable."""
+    pp, drive = operating_point(p, rpm, brake_torque)
+    if steady:
+        _, y0, ratio, result = settle(pp, drive, o, forward_mode=True)
+    else:
+        y0, ratio, result = rest_state(pp, drive), jnp.nan, RESULTS.successful
+    tr, result_run = run(pp, drive, y0, ts, o, forward_mode=True)
+    return tr, ratio, RESULTS.where(failed(result), result, result_run)
+
+
 def model_channels(p: Params, data: LogData):
     """The model's (theta_out, omega_out, theta4, speed_ratio) for every log, at
     ``data.ts``; on steady cycles the output speed is estimated from the output
@@ -157,8 +161,8 @@ def model_channels(p: Params, data: LogData):
     steady = data.window == "steady"
 
     def one(rpm, torque, ts):
-        tr, ratio, failed = trace(p, rpm, torque, ts, steady=steady)
-        bad = jnp.where(failed, jnp.nan, 0.0)  # a failed solve poisons its residuals
+        tr, ratio, result = model_trace(p, rpm, torque, ts, steady=steady)
+        bad = jnp.where(failed(result), jnp.nan, 0.0)  # a failed solve masks its log
         wo = cycle_speed(tr.tho, 2 * jnp.pi * ratio, 60.0 / rpm, data.savgol) if steady else tr.wo
         return tr.tho + bad, wo + bad, tr.ths[:, 0] + bad, ratio + bad
 
@@ -186,8 +190,7 @@ def _residuals_and_channels(y, pb: _Problem):
     res = jnp.concatenate([x.ravel() / np.sqrt(n) for x in parts])
     if d.window == "steady":
         res = jnp.concatenate([res, (ratio - d.speed_ratio) / jnp.maximum(d.speed_ratio, 1e-3)])
-    # a failed solve reads as a bad fit
-    return jnp.where(jnp.isfinite(res), res, _FAILED), channels
+    return res, channels  # NaN where a log's solve failed: least_squares rejects that point
 
 
 def _solved(channels) -> list[bool]:
@@ -208,6 +211,7 @@ class FitResult(eqx.Module):
         unidentifiable: names the logs cannot determine (relative standard
             error over 50 % or a near-singular Jacobian).
         model: the model's channels at the optimum (see :func:`model_channels`).
+        result: :class:`~bcvt_jax.RESULTS` of the least-squares solve.
     """
 
     params: Params
@@ -218,6 +222,7 @@ class FitResult(eqx.Module):
     steps: int
     unidentifiable: tuple
     model: tuple
+    result: RESULTS
 
 
 def fit(
@@ -242,9 +247,7 @@ def fit(
     fs = free_set(free, start, bounds)
     data = prepare_logs(logs, window=window, n_points=n_points)
     pb = _Problem(fs=fs, start=start, data=data)
-    y_start = fs.to_y(start)
-    y0 = jnp.concatenate([y_start[None], y_start[None] + 0.5 * jax.random.normal(
-        jax.random.PRNGKey(seed), (max(n_starts, 1) - 1, len(fs.names)))])
+    y0 = fs.starts(start, n_starts, seed, spread=0.5)
     initial = evaluate(_residuals_and_channels, y0, pb, True)
     bad = [n for n, ok in zip(data.names, _solved(jax.tree.map(lambda a: a[0], initial[2])))
            if not ok]
@@ -263,7 +266,7 @@ def fit(
     if not all(_solved(channels)):
         raise FitError(f"the fit diverged (the model fails at {', '.join(data.names)} there); "
                        "try other start values (--params) or fewer free parameters")
-    return _summarise(fs, start, pb, y, loss, int(res.steps), jac, r, channels)
+    return _summarise(fs, start, pb, y, loss, int(res.steps), jac, r, channels, res.result)
 
 
 def _log_of_residual(data: LogData) -> np.ndarray:
@@ -304,7 +307,7 @@ def cluster_covariance(jac, r, groups):
 
 
 def _summarise(fs: FreeSet, start: Params, pb: _Problem, y, loss: float, steps: int, jac,
-               r, channels):
+               r, channels, result):
     """Standard errors by the cluster jackknife (:func:`cluster_covariance`), one
     cluster per log: residuals within a log are correlated (model and sensor
     errors persist over a cycle), between logs they are independent. The plain
@@ -329,5 +332,5 @@ def _summarise(fs: FreeSet, start: Params, pb: _Problem, y, loss: float, steps: 
         params=p, free=fs.names, stderr={k: float(e) for k, e in zip(fs.names, stderr)},
         correlation=corr, residual_norm=float(np.sqrt(2 * loss)), steps=steps,
         unidentifiable=tuple(k for k in fs.names if k in weak),
-        model=tuple(np.asarray(a) for a in channels),
+        model=tuple(np.asarray(a) for a in channels), result=result,
     )

@@ -27,6 +27,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._errors import RESULTS
+
 
 class LsqResult(eqx.Module):
     """Outcome of :func:`least_squares` (best start first in ``y_all``/``loss_all``).
@@ -35,7 +37,10 @@ class LsqResult(eqx.Module):
         y: the best solution in the transformed space, shape (n,).
         loss: half the sum of squared residuals at ``y``.
         steps: iterations taken by the best start.
-        converged: whether the best start met the tolerance within ``max_steps``.
+        result: :class:`~bcvt_jax.RESULTS` of the best start: ``successful``
+            (the Gauss-Newton step promises less than ``rtol``), ``stalled`` (no
+            damped step lowers the loss) or ``max_steps``.
+        converged: ``result`` is successful.
         residuals, jacobian: at ``y``, shapes (m,) and (m, n).
         aux: auxiliary output of the residual function at ``y`` (or None).
         y_all, loss_all, steps_all, converged_all: the same for every start.
@@ -44,6 +49,7 @@ class LsqResult(eqx.Module):
     y: np.ndarray
     loss: float
     steps: int
+    result: RESULTS
     converged: bool
     residuals: np.ndarray
     jacobian: np.ndarray
@@ -97,11 +103,16 @@ def _linearise(residuals, ys, args, has_aux):
 
 
 def evaluate(residuals, ys, args, has_aux=False):
-    """(residuals, Jacobians, aux, losses) at every row of ``ys``, as numpy (aux: jax)."""
+    """(residuals, Jacobians, aux, losses) at every row of ``ys``, as numpy (aux: jax).
+
+    A residual that is not finite marks a point where the model failed: that
+    point's loss is infinite, so a step onto it is rejected and a start on it
+    is dropped."""
     r, jac, aux = _linearise(residuals, jnp.asarray(ys), args, has_aux)
     r, jac = np.array(r), np.array(jac)  # writable copies
-    loss = 0.5 * np.sum(r**2, axis=1)
-    return r, jac, aux, np.where(np.isfinite(loss), loss, np.inf)
+    ok = np.all(np.isfinite(r), axis=1) & np.all(np.isfinite(jac), axis=(1, 2))
+    loss = 0.5 * np.sum(np.where(np.isfinite(r), r, 0.0) ** 2, axis=1)
+    return r, jac, aux, np.where(ok, loss, np.inf)
 
 
 def least_squares(
@@ -123,11 +134,11 @@ def least_squares(
     that repeated solves of the same shapes reuse one compilation; with
     ``has_aux`` it returns ``(residuals, aux)``. A start stops when, after an
     accepted step, even the undamped Gauss-Newton step promises to lower its
-    loss by less than ``rtol`` of it (converged), when no damping finds a
-    lower loss (converged: a minimum to the model's accuracy), or after
-    ``max_steps`` iterations. ``describe(y)`` turns a transformed
-    vector into the text of the progress line. ``initial``: the result of
-    :func:`evaluate` at ``y0``, when the caller already has it.
+    loss by less than ``rtol`` of it (successful), when no damping finds a
+    lower loss (stalled: a minimum to the model's accuracy, or a poorly
+    scaled problem), or after ``max_steps`` iterations (see ``LsqResult.result``).
+    ``describe(y)`` turns a transformed vector into the text of the progress line.
+    ``initial``: the result of :func:`evaluate` at ``y0``, when the caller has it.
     """
     y = np.atleast_2d(np.asarray(y0, dtype=float)).copy()
     n_starts, n = y.shape
@@ -141,6 +152,7 @@ def least_squares(
     steps = np.zeros(n_starts, int)
     active = np.isfinite(loss)
     converged = np.zeros(n_starts, bool)
+    stalled = np.zeros(n_starts, bool)
     for it in range(1, max_steps + 1):
         if not active.any():
             break
@@ -171,7 +183,7 @@ def least_squares(
                 mu[i] *= nu[i]
                 nu[i] *= 2.0
                 if mu[i] > 1e12 * max(np.max(np.diag(jac[i].T @ jac[i])), 1e-300):
-                    active[i], converged[i] = False, True  # no step lowers the loss
+                    active[i], stalled[i] = False, True  # no step lowers the loss
         if show:
             best = int(np.argmin(loss))
             show(it, float(loss[best]), y[best])
@@ -179,8 +191,10 @@ def least_squares(
     best = int(order[0])
     if show:
         show(int(steps[best]), float(loss[best]), y[best], end="\n")
+    result = (RESULTS.successful if converged[best] else
+              RESULTS.stalled if stalled[best] else RESULTS.max_steps)
     return LsqResult(
-        y=y[best], loss=float(loss[best]), steps=int(steps[best]),
+        y=y[best], loss=float(loss[best]), steps=int(steps[best]), result=result,
         converged=bool(converged[best]), residuals=r[best], jacobian=jac[best],
         aux=jax.tree.map(lambda a: a[best], aux), y_all=y[order], loss_all=loss[order],
         steps_all=steps[order], converged_all=converged[order],

@@ -1,4 +1,4 @@
-"""Processing rig logs into clean per-cycle traces (FORMATS.md, "Rig log, processed").
+"""Processing rig logs into clean per-cycle traces (docs/formats.md, "Rig log, processed").
 
 :func:`process_traces` splits decoded samples (:class:`~bcvt_jax.RawTraces`)
 into whole crank cycles, resamples each to ``points_per_rev`` instants evenly
@@ -19,11 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import LogFormatError
-from .._model.params import Params, atomic_write
-from .read import RawTraces, RigCalibration, decode_raw, read_raw, savgol_derivative
+from .._io import atomic_write
+from .._model.params import Params
+from .read import RawTraces, RigCalibration, decode_raw, read_raw
+from .signal import fft_lowpass, savgol_derivative
 
 PROCESSED_COLUMNS = ("t", "theta2", "theta4", "theta_out", "link_force", "output_torque")
-# Optional columns written after the six of FORMATS.md.
+# Optional columns written after the six of docs/formats.md.
 EXTRA_COLUMNS = ("omega2", "omega4", "omega_out", "cycle")
 # The output "turns" where its speed exceeds this fraction of its peak speed.
 TURNING_FRACTION = 0.25
@@ -85,14 +87,6 @@ class ProcessedLog:
 
 # ---------------------------------------------------------------------------
 # Numerical tools
-
-
-def fft_lowpass(y: np.ndarray, n_cycles: int, multiple: float) -> np.ndarray:
-    """Keep harmonics up to ``multiple`` times the cycle frequency of a series of
-    ``n_cycles`` whole cycles sampled evenly per cycle."""
-    spec = np.fft.rfft(y)
-    spec[int(np.floor(multiple * n_cycles)) + 1:] = 0.0
-    return np.fft.irfft(spec, n=len(y))
 
 
 def _window_mean(t: np.ndarray, y: np.ndarray, centres: np.ndarray, width: np.ndarray):
@@ -180,7 +174,7 @@ def process_traces(tr: RawTraces, *, points_per_rev: int = 500, lowpass: float |
 
 
 def write_processed(path: str | os.PathLike, log: ProcessedLog) -> None:
-    """Write the processed CSV (degrees; the six FORMATS.md columns, then
+    """Write the processed CSV (degrees; the six docs/formats.md columns, then
     omega2, omega4, omega_out [rad/s] and the cycle number), whole or not at all."""
     cycle = np.repeat(np.arange(log.n_cycles), log.points_per_rev)
     cols = np.column_stack([
@@ -291,39 +285,3 @@ def read_log(path: str | os.PathLike, *, rig: RigCalibration | None = None,
     return process_traces(tr, points_per_rev=points_per_rev, lowpass=lowpass,
                           savgol_window=savgol_window, savgol_order=savgol_order, rpm=rpm,
                           brake_torque=brake_torque, name=path.name)
-
-
-def plot_cycles(log: ProcessedLog, title: str | None = None):
-    """Figure of the cycles over crank angle (like the seed's figs. 73 and 76):
-    housing and output angles, speeds, link force and output torque."""
-    import matplotlib.pyplot as plt
-
-    x = np.rad2deg(log.cycle("theta2"))
-    x = x - 360.0 * np.floor(x[:, :1] / 360.0 + 1e-9)
-    out = np.rad2deg(log.cycle("theta_out"))
-    panels = [
-        ("housing angle θ4 [deg]", [("θ4", np.rad2deg(log.cycle("theta4")))]),
-        ("output advance [deg]", [("θout − θout(cycle start)", out - out[:, :1])]),
-        ("speed [rad/s]", [("ω2 crank", log.cycle("omega2")), ("ω4 housing", log.cycle("omega4")),
-                           ("ωout output", log.cycle("omega_out"))]),
-        ("link force F3 [N]", [("F3", log.cycle("link_force"))]),
-        ("output torque [N m]", [("T out", log.cycle("output_torque"))]),
-    ]
-    fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(7.5, 10))
-    for ax, (label, series) in zip(axes, panels):
-        for i, (name, y) in enumerate(series):
-            colour = f"C{i}"
-            for k in range(log.n_cycles):
-                ax.plot(x[k], y[k], color=colour, lw=1, alpha=0.8,
-                        label=name if k == 0 else None)
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-        if len(series) > 1:
-            ax.legend(fontsize=8, loc="upper right")
-    axes[-1].set_xlabel("crank angle θ2 within the cycle [deg]")
-    axes[-1].set_xlim(0, 360)
-    axes[0].set_title(title or (
-        f"{log.source}: {log.n_cycles} cycles, {log.rpm:.1f} rpm, "
-        f"brake {log.brake_torque:.2f} N m, speed ratio {log.speed_ratio:.4f}"), fontsize=9)
-    fig.tight_layout()
-    return fig

@@ -1,4 +1,4 @@
-"""Reading and decoding the rig's raw DAQ export (FORMATS.md, "Rig log, raw").
+"""Reading and decoding the rig's raw DAQ export (docs/formats.md, "Rig log, raw").
 
 The raw file is tab-delimited text: leading non-numeric lines (titles, channel
 names) are skipped, then 10 columns per sample. :func:`read_raw` parses it
@@ -36,6 +36,7 @@ import numpy as np
 
 from .._errors import LogFormatError, ParameterError
 from .._model.params import Params
+from .signal import savgol_derivative
 
 N_COLUMNS = 10
 COLUMN_NAMES = (
@@ -83,7 +84,7 @@ _RIG_KEYS = {f.name: f.type for f in dataclasses.fields(RigCalibration)}
 def rig_calibration(table: Mapping[str, Any] | None = None) -> RigCalibration:
     """Build and check a :class:`RigCalibration` from a ``[rig]`` table.
 
-    Missing keys take the FORMATS.md defaults; unknown keys, wrong types and
+    Missing keys take the docs/formats.md defaults; unknown keys, wrong types and
     non-physical values raise :class:`~bcvt_jax.ParameterError` naming the key.
     """
     table = {} if table is None else table
@@ -372,41 +373,6 @@ def _crank_angle(t, a, counter, rig, name, messages):
            + (edge_number - k_at_step[0] - 0.5) * (2 * np.pi / per_rev))
     # Whole turns are not observable: count them so that the first edge lies in [0, 2 pi).
     return edge_t, th2 - 2 * np.pi * np.floor(th2[0] / (2 * np.pi))
-
-
-def savgol_coefficients(window: int, order: int) -> np.ndarray:
-    """Least-squares polynomial of ``order`` through ``window`` points at offsets
-    ``-h..h``: row ``j`` gives coefficient ``j`` (of ``x^j``) from the samples, so
-    row 1 is the centre-point derivative per sample, shape (order + 1, window)."""
-    h = window // 2
-    x = np.arange(-h, h + 1, dtype=float)
-    return np.linalg.pinv(np.vander(x, order + 1, increasing=True))
-
-
-def savgol_derivative(y: np.ndarray, window: int = 25, order: int = 3) -> np.ndarray:
-    """d y / d(index) by local least-squares polynomials (Savitzky-Golay).
-
-    ``window`` (odd) points, polynomial ``order``; the ends use the polynomial
-    fitted to the first / last ``window`` points.
-    """
-    y = np.asarray(y, dtype=float)
-    n = len(y)
-    if window % 2 == 0 or window <= order:
-        raise ValueError("savgol window must be odd and longer than the order")
-    if n < window:
-        raise LogFormatError(f"too few points ({n}) for a {window}-point speed estimate")
-    h = window // 2
-    x = np.arange(-h, h + 1, dtype=float)
-    pinv = savgol_coefficients(window, order)
-    out = np.empty(n)
-    # Centre: derivative at x = 0 is the linear coefficient.
-    out[h:n - h] = np.correlate(y, pinv[1], mode="valid")
-    # Ends: derivative of the fitted polynomial at the offset of each end point.
-    deriv = np.arange(1, order + 1) * 1.0
-    for block, xs, sl in ((y[:window], x[:h], slice(0, h)), (y[-window:], x[-h:], slice(n - h, n))):
-        coef = pinv @ block
-        out[sl] = np.polynomial.polynomial.polyval(xs, coef[1:] * deriv)
-    return out
 
 
 def _sprag_angle(t, counts, index, th2, p, rig, name, messages):

@@ -2,7 +2,7 @@
 
 :func:`raw_from_traces` turns true traces (:class:`Traces`: crank, housing and
 output angles, link force, output torque over time) into the 10 columns of
-the rig's DAQ export (FORMATS.md) with square-wave encoder channels at
+the rig's DAQ export (docs/formats.md) with square-wave encoder channels at
 ``cycles_per_rev``, index pulses, electrical noise on every channel and
 strain-gauge noise at a given signal-to-noise ratio (seed: torque 6.7 dB in
 the worst case, link force -6.3 dB). The encoder phases follow the
@@ -22,8 +22,9 @@ import os
 import numpy as np
 
 from .._errors import ParameterError
+from .._io import atomic_write
 from .._model.kinematics import fourbar
-from .._model.params import Params, atomic_write
+from .._model.params import Params
 from .read import COLUMN_NAMES, RigCalibration
 
 SEED_RATE = 111_000.0  # Hz, the seed's DAQ sample rate
@@ -59,7 +60,7 @@ class Traces:
 
 
 def link_force(p: Params, th2, spring_torque):
-    """Link force F3 = T_spring / (r4 sin(th3 - th4)) [N] (MODEL.md section 2)."""
+    """Link force F3 = T_spring / (r4 sin(th3 - th4)) [N] (docs/model.md section 2)."""
     fb = fourbar(p, th2)
     return np.asarray(spring_torque / (p.r4 * np.sin(fb.th3 - fb.th4)))
 
@@ -106,7 +107,7 @@ def raw_from_traces(tr: Traces, *, rig: RigCalibration | None = None,
                     encoder_noise: float = ENCODER_NOISE, torque_snr_db: float = TORQUE_SNR_DB,
                     force_snr_db: float = FORCE_SNR_DB, glitches: int = 0,
                     seed: int = 0) -> np.ndarray:
-    """The ``(n, 10)`` raw DAQ columns (FORMATS.md) that the rig would record.
+    """The ``(n, 10)`` raw DAQ columns (docs/formats.md) that the rig would record.
 
     Args:
         tr: true traces at the sample times.
@@ -202,7 +203,7 @@ def model_traces(p: Params, rpm: float, *, duration: float, rate: float = SEED_R
 def runup_traces(p: Params, rpm: float, *, duration: float, rate: float = SEED_RATE,
                  model_points_per_rev: int = 2048) -> Traces:
     """Traces of a run-up from rest (:func:`~bcvt_jax.run_trace`): at t = 0 the
-    crank is at 0 and at speed, housing and output at rest (MODEL.md section 2).
+    crank is at 0 and at speed, housing and output at rest (docs/model.md section 2).
     Run-ups show the spring damping, which steady cycles barely do."""
     from .._simulate import run_trace
 

@@ -91,11 +91,11 @@ def _combine(coeffs, us):
     return sum(c * u for c, u in zip(coeffs, us))
 
 
-def _lu_factor(a):
+def lu_factor(a):
     """LU factorisation with partial pivoting of a small (n, n) matrix, unrolled
     into elementwise operations: row exchanges are selects, so a vmapped batch
     of matrices vectorises (LAPACK's getrf loops over a batch one matrix at a
-    time, and was half of a step's cost). Returns (lu, swaps) for :func:`_lu_solve`."""
+    time, and was half of a step's cost). Returns (lu, swaps) for :func:`lu_solve`."""
     n = a.shape[0]
     m = [[a[i, j] for j in range(n)] for i in range(n)]
     swaps = []
@@ -113,8 +113,8 @@ def _lu_factor(a):
     return m, swaps
 
 
-def _lu_solve(factors, b):
-    """Solve ``a x = b`` from :func:`_lu_factor`'s factors."""
+def lu_solve(factors, b):
+    """Solve ``a x = b`` from :func:`lu_factor`'s factors."""
     m, swaps = factors
     n = len(m)
     b = [b[i] for i in range(n)]
@@ -161,8 +161,8 @@ class Rodas4(dfx.AbstractAdaptiveSolver):
         # parts of f, such as the drive, are not differentiated n times)
         f0, f_t = jax.jvp(lambda t: f(t, y0), (t0,), (jnp.ones_like(t0),))
         jac = jax.jacfwd(lambda y: f(t0, y))(y0)
-        lu = _lu_factor(jnp.eye(n, dtype=y0.dtype) / (h * _GAMMA) - jac)
-        solve = lambda rhs: _lu_solve(lu, rhs)  # noqa: E731
+        lu = lu_factor(jnp.eye(n, dtype=y0.dtype) / (h * _GAMMA) - jac)
+        solve = lambda rhs: lu_solve(lu, rhs)  # noqa: E731
 
         us = [solve(f0 + h * _D[0] * f_t)]
         for i in range(1, 5):

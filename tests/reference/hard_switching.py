@@ -1,4 +1,4 @@
-"""Event-driven hard-switching reference of the Beale CVT (MODEL.md section 2, ideal limit).
+"""Event-driven hard-switching reference of the Beale CVT (docs/model.md section 2, ideal limit).
 
 Written for the tests, independently of the JAX model: numpy and scipy only, its
 own closed-form four-bar, ideal clutches instead of smoothed ones.
@@ -324,7 +324,7 @@ def rigid_clevis(params: dict, rpm: float, t, n_units: int = 1):
 def simulate_hard(params: dict, rpm: float, brake_torque: float, t_end: float,
                   n_units: int = 1, rtol: float = 1e-10, atol: float = 1e-12,
                   t_save=None) -> HardResult:
-    """Run the ideal-clutch reference from rest (MODEL.md section 2) to ``t_end`` [s].
+    """Run the ideal-clutch reference from rest (docs/model.md section 2) to ``t_end`` [s].
 
     Args:
         params: plain parameter values by canonical name (e.g.

@@ -1,0 +1,169 @@
+"""The solve layer's face: solver settings, operating points, one adaptive solve, traces.
+
+Everything that integrates the dynamic model (:mod:`bcvt_jax._model.dynamics`,
+docs/model.md section 2) goes through :func:`solve`: the Rodas4 solver of
+:mod:`.rodas` under diffrax, differentiable in reverse mode (the discrete
+adjoint of :mod:`.integrate`) or in forward mode. Failures come back as a
+:class:`~bcvt_jax.RESULTS` value, never as an exception: the public functions
+decide whether to raise.
+"""
+
+from __future__ import annotations
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._errors import RESULTS, ParameterError
+from .._model.dynamics import Drive, make_drive, split_state, torques, unit_phases, vector_field
+from .._model.kinematics import fourbar
+from .._model.params import Params
+from .integrate import Config, integrate, integrate_forward
+from .rodas import Rodas4
+
+_SOLVER = Rodas4()
+_TERM = dfx.ODETerm(vector_field)
+#: Options of the crank drive (see :class:`~bcvt_jax.Drive`), traced, not static.
+DRIVE_KEYS = ("ripple", "ripple_order", "phase")
+
+
+class Options(eqx.Module):
+    """Solver settings of the dynamic model (static: changing one recompiles).
+
+    Attributes:
+        rtol, atol: step-size control tolerances [-, rad and rad/s].
+        max_steps: steps one solve may take.
+        reverse_steps: accepted steps a solve under ``jax.grad`` can record
+            (memory ``8 (2 n + 3)`` bytes each, see :mod:`.integrate`).
+        warmup_cycles: crank cycles run from rest before the orbit is sought.
+        newton_steps: Newton iterations of the orbit search.
+        newton_tol: relative residual of the one-revolution map that stops Newton.
+        accept_tol: largest relative residual accepted as an orbit.
+    """
+
+    rtol: float = eqx.field(static=True, default=1e-7)
+    atol: float = eqx.field(static=True, default=1e-6)
+    max_steps: int = eqx.field(static=True, default=100_000)
+    reverse_steps: int = eqx.field(static=True, default=20_000)
+    warmup_cycles: int = eqx.field(static=True, default=12)
+    newton_steps: int = eqx.field(static=True, default=10)
+    newton_tol: float = eqx.field(static=True, default=1e-7)
+    accept_tol: float = eqx.field(static=True, default=1e-4)
+
+
+def split_options(opts: dict) -> tuple[dict, Options]:
+    """Keyword options of the public functions: (drive options as float arrays,
+    :class:`Options` from the rest). Unknown names raise :class:`ParameterError`."""
+    opts = dict(opts)
+    drive = {k: jnp.asarray(opts.pop(k), dtype=float) for k in DRIVE_KEYS if k in opts}
+    known = {f for f in Options.__dataclass_fields__}
+    unknown = [k for k in opts if k not in known]
+    if unknown:
+        raise ParameterError(f"unknown option {unknown[0]!r} (known: "
+                             f"{', '.join(sorted(known | set(DRIVE_KEYS)))})")
+    return drive, Options(**opts)
+
+
+def check_points(rpm, brake_torque) -> tuple[np.ndarray, np.ndarray]:
+    """Operating points as float arrays broadcast together; a crank speed that is
+    not positive and finite, or a brake torque that is negative or not finite,
+    raises :class:`ParameterError` naming it."""
+    try:
+        rpm, torque = np.broadcast_arrays(np.asarray(rpm, float), np.asarray(brake_torque, float))
+    except ValueError:
+        raise ParameterError(f"rpm (shape {np.shape(rpm)}) and brake torque (shape "
+                             f"{np.shape(brake_torque)}) do not broadcast together") from None
+    bad = ~(np.isfinite(rpm) & (rpm > 0))
+    if bad.any():
+        raise ParameterError(f"crank speed must be positive and finite, got rpm = "
+                             f"{rpm[bad].flat[0]:g}")
+    bad = ~(np.isfinite(torque) & (torque >= 0))
+    if bad.any():
+        raise ParameterError(f"brake torque must be >= 0 N m and finite, got "
+                             f"{torque[bad].flat[0]:g}")
+    return rpm, torque
+
+
+def operating_point(params: Params, rpm, brake_torque, drive_opts=None) -> tuple[Params, Drive]:
+    """``params`` with the brake set to ``brake_torque`` [N m], and the drive at
+    ``rpm`` [rev/min] with ``drive_opts`` (``ripple``, ``ripple_order``, ``phase``)."""
+    d = drive_opts or {}
+    p = params.replace(brake_torque=jnp.asarray(brake_torque, dtype=float))
+    drive = make_drive(rpm, d.get("ripple", 0.0), d.get("ripple_order", 1.0), d.get("phase", 0.0))
+    return p, drive
+
+
+def period(drive: Drive):
+    """One crank revolution [s]."""
+    return 2 * jnp.pi / drive.w2
+
+
+def solve(p: Params, drive: Drive, y0, t1, ts, o: Options, forward_mode: bool = False):
+    """Integrate from t = 0 (state ``y0``) to ``t1`` [s], saving at ``ts`` (an array,
+    or a tuple of arrays for several save sets); returns ``(ys, result)``.
+    Differentiable in reverse mode (discrete adjoint), or in forward mode with
+    ``forward_mode``."""
+    cfg = Config(_TERM, _SOLVER, o.rtol, o.atol, o.max_steps, o.reverse_steps)
+    single = not isinstance(ts, tuple)
+    run = integrate_forward if forward_mode else integrate
+    ys, bad = run(cfg, (p, drive), y0, t1, (ts,) if single else ts, 1e-5 * period(drive))
+    result = RESULTS.where(jax.lax.stop_gradient(bad), RESULTS.solver_failed, RESULTS.successful)
+    return (ys[0] if single else ys), result
+
+
+class Trace(eqx.Module):
+    """Time series of one run; per-unit fields have a trailing axis of length n.
+
+    Attributes:
+        t: time [s].
+        th2: crank angle of each unit's throw [rad].
+        ths, ws: housing angle [rad] and speed [rad/s].
+        th4k: rigid clevis angle (rocker of the rigid linkage) [rad].
+        tho, wo: output angle [rad] and speed [rad/s].
+        spring_torque, clutch_torque: per unit [N m].
+        ground_torque, brake_torque, bearing_torque: on the output [N m].
+        link_force: coupler force F3 [N], positive pushing the clevis.
+        input_torque: crank torque of each throw, F3 r2 sin(th3 - th2) [N m].
+    """
+
+    t: jnp.ndarray
+    th2: jnp.ndarray
+    ths: jnp.ndarray
+    ws: jnp.ndarray
+    th4k: jnp.ndarray
+    tho: jnp.ndarray
+    wo: jnp.ndarray
+    spring_torque: jnp.ndarray
+    clutch_torque: jnp.ndarray
+    ground_torque: jnp.ndarray
+    brake_torque: jnp.ndarray
+    bearing_torque: jnp.ndarray
+    link_force: jnp.ndarray
+    input_torque: jnp.ndarray
+
+
+def _trace_at(p: Params, drive: Drive, t, y) -> Trace:
+    ths, ws, tho, wo = split_state(p, y)
+    fb = fourbar(p, drive.crank(t)[0] + unit_phases(p.n_units))
+    tq = torques(p, drive, t, y)
+    f3 = tq.spring / (p.r4 * jnp.sin(fb.th3 - fb.th4))
+    return Trace(
+        t=t, th2=fb.th2, ths=ths, ws=ws, th4k=fb.th4, tho=tho, wo=wo,
+        spring_torque=tq.spring, clutch_torque=tq.clutch, ground_torque=tq.ground,
+        brake_torque=tq.brake, bearing_torque=tq.bearing, link_force=f3,
+        input_torque=f3 * p.r2 * jnp.sin(fb.th3 - fb.th2),
+    )
+
+
+def make_trace(p: Params, drive: Drive, ts, ys) -> Trace:
+    """The :class:`Trace` of states ``ys`` at times ``ts``."""
+    return jax.vmap(lambda t, y: _trace_at(p, drive, t, y))(ts, ys)
+
+
+def run(p: Params, drive: Drive, y0, ts, o: Options, forward_mode: bool = False):
+    """``(Trace, result)`` of a run from state ``y0`` at t = 0, sampled at ``ts``."""
+    ts = jnp.asarray(ts, dtype=float)
+    ys, result = solve(p, drive, y0, ts[-1], ts, o, forward_mode)
+    return make_trace(p, drive, ts, ys), result
