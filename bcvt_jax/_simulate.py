@@ -39,6 +39,7 @@ from ._errors import RESULTS, ParameterError, SolverError, failed, messages
 from ._model.dynamics import rest_state, to_state
 from ._model.kinematics import coupler_angle, rocker_extremes
 from ._model.params import Params
+from ._programs import Program
 from ._solve.orbit import Orbit, orbit, settle
 from ._solve.solve import (
     Trace,
@@ -82,63 +83,103 @@ def _finish(value, result, rpm, brake_torque, what: str, throw: bool):
     return value
 
 
+#: Operating points per compiled call. Grids of any size run as chunks of this
+#: many points (the last padded with copies of its first point, which settle with
+#: it), so one compiled program serves every grid size.
+CHUNK = 8
+
+
 def _call(program, params, rpm, brake_torque, args, opts, what, throw=True, **static):
-    """Validate the operating points (when concrete), run the jitted ``program``
-    (it returns ``(value, result)``) and :func:`_finish`; returns ``(value, result)``."""
+    """Validate the operating points (when concrete), run ``program`` (it returns
+    ``(value, result)``) over them in chunks of :data:`CHUNK`, and :func:`_finish`;
+    returns ``(value, result)``."""
     drive_opts, o = split_options(opts)
-    if not _is_traced(rpm, brake_torque):
+    run_ = functools.partial(program, params, o=o, **static)
+    if _is_traced(params, rpm, brake_torque, args, drive_opts):
+        value, result = run_(jnp.asarray(rpm, float), jnp.asarray(brake_torque, float),
+                             *args, drive_opts)
+    else:
         rpm, brake_torque = check_points(rpm, brake_torque)
-    value, result = program(params, jnp.asarray(rpm, float), jnp.asarray(brake_torque, float),
-                            *args, drive_opts, o=o, **static)
+        value, result = _chunked(run_, rpm, brake_torque, args, drive_opts)
     return _finish(value, result, rpm, brake_torque, what, throw), result
 
 
-def _over_points(fn):
-    """``fn(p, drive, *args, o=..., **static)`` as a jitted program of (params, rpm,
-    brake_torque, *args, drive_opts), vmapped over the operating points' axis
-    when they are arrays."""
+def _chunked(run_, rpm, brake_torque, args, drive_opts):
+    """``run_`` on concrete points: one scalar call, or chunks of :data:`CHUNK`."""
+    shape, n = rpm.shape, rpm.size
+    if n == 1:
+        out = run_(rpm.reshape(()), brake_torque.reshape(()), *args, drive_opts)
+        return jax.tree.map(lambda a: np.asarray(a).reshape(shape + np.shape(a)), out)
+    from tqdm import tqdm
 
-    @functools.partial(jax.jit, static_argnames=("o", "n_samples", "samples_per_cycle",
-                                                  "steady"))
-    def program(params, rpm, brake_torque, *args, **kw):
-        *args, drive_opts = args
+    r, b = rpm.reshape(-1), brake_torque.reshape(-1)
+    parts = []
+    starts = range(0, n, CHUNK)
+    for start in tqdm(starts, desc="operating points", unit="chunk", disable=None if
+                      len(starts) > 2 else True, leave=False):
+        idx = np.arange(start, start + CHUNK)
+        idx = np.where(idx < n, idx, start)  # padding lanes repeat the chunk's first point
+        parts.append(run_(r[idx], b[idx], *args, drive_opts))
+    out = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n], *parts)
+    return jax.tree.map(lambda a: a.reshape(shape + a.shape[1:]), out)
 
-        def one(r, b):
-            p, drive = operating_point(params, r, b, drive_opts)
-            return fn(p, drive, *args, **kw)
 
-        shape = jnp.shape(rpm)
-        if not shape:
-            return one(rpm, brake_torque)
-        out = jax.vmap(one)(rpm.reshape(-1), brake_torque.reshape(-1))
-        return jax.tree.map(lambda a: a.reshape(shape + a.shape[1:]), out)
+def _describe(what):
+    def describe(params, rpm, *args, o, **static):
+        points = "one operating point" if np.ndim(rpm) == 0 else f"{np.size(rpm)} points"
+        units = f", {params.n_units} sprag units" if params.n_units > 1 else ""
+        return f"the dynamic model: {what} ({points}{units})"
 
-    return program
+    return describe
+
+
+def _over_points(what):
+    """Decorator: ``fn(p, drive, *args, o=..., **static)`` as a :class:`Program` of
+    (params, rpm, brake_torque, *args, drive_opts), vmapped over the operating
+    points' axis when they are arrays."""
+
+    def wrap(fn):
+        def program(params, rpm, brake_torque, *args, **kw):
+            *args, drive_opts = args
+
+            def one(r, b):
+                p, drive = operating_point(params, r, b, drive_opts)
+                return fn(p, drive, *args, **kw)
+
+            shape = jnp.shape(rpm)
+            if not shape:
+                return one(rpm, brake_torque)
+            out = jax.vmap(one)(rpm.reshape(-1), brake_torque.reshape(-1))
+            return jax.tree.map(lambda a: a.reshape(shape + a.shape[1:]), out)
+
+        return Program(program, fn.__name__.strip("_"), _describe(what))
+
+    return wrap
 
 
 # --- the programs ----------------------------------------------------------------------
 
 
-@_over_points
+@_over_points("settled speed ratio")
 def _ratio(p, drive, *, o):
     _, _, ratio, result = settle(p, drive, o)
     return ratio, result
 
 
-@_over_points
+@_over_points("periodic orbit")
 def _orbit(p, drive, *, o):
     orb = orbit(p, drive, o)
     return orb, orb.result
 
 
-@_over_points
+@_over_points("steady trace")
 def _steady_trace(p, drive, ts, *, o):
     orb = orbit(p, drive, o)
     tr, result = run(p, drive, to_state(p, drive, orb.x, 0.0), ts, o)
     return tr, RESULTS.where(failed(orb.result), orb.result, result)
 
 
-@_over_points
+@_over_points("run from rest")
 def _run_trace(p, drive, ts, y0, *, o):
     return run(p, drive, rest_state(p, drive) if y0 is None else y0, ts, o)
 
@@ -317,7 +358,7 @@ def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
     return out, result
 
 
-_simulate = _over_points(_point)
+_simulate = _over_points("simulation")(_point)
 
 
 def simulate(params: Params, rpm, brake_torque, *, duration=3.0, n_samples=1200,

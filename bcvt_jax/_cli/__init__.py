@@ -11,7 +11,6 @@ import argparse
 import importlib
 import os
 import sys
-from pathlib import Path
 
 SUBCOMMANDS = ("kinematics", "pseudostatic", "simulate", "process", "synth", "fit", "design",
                "sweep")
@@ -57,31 +56,20 @@ def main(argv: list[str] | None = None) -> int:
 # --- persistent compilation cache -----------------------------------------------------
 
 
-def compilation_cache_dir() -> Path:
-    """``$BCVT_CACHE_DIR``, else ``$XDG_CACHE_HOME/bcvt-jax/xla`` (``~/.cache/...``)."""
-    if os.environ.get("BCVT_CACHE_DIR"):
-        return Path(os.environ["BCVT_CACHE_DIR"]).expanduser()
-    root = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(root).expanduser() / "bcvt-jax" / "xla"
-
-
 def _enable_compilation_cache(args: argparse.Namespace, command_line: bool) -> None:
-    """Keep compiled programs on disk so that the next ``bcvt`` call with the same
-    shapes skips XLA compilation (JAX's persistent compilation cache). Off with
-    ``--no-cache`` or ``BCVT_NO_CACHE=1``. Programs that compile in under 0.2 s
-    are not kept, unless ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` says
-    otherwise. JAX never caches a program that calls back to Python; the
-    solvers' runtime checks are no such callbacks because bcvt_jax sets
-    ``EQX_ON_ERROR=nan``.
+    """Keep compiled programs on disk so that the next ``bcvt`` call skips tracing
+    and compiling what it has run before (:mod:`bcvt_jax._programs`: exported
+    programs, and JAX's persistent compilation cache for the rest). Off with
+    ``--no-cache`` or ``BCVT_NO_CACHE=1``.
 
-    Only where ``bcvt`` is the process (``command_line``): ``main([...])`` called
-    from Python leaves the session's JAX settings alone.
+    Only where ``bcvt`` is the process (``command_line``) does this set JAX's
+    compilation cache for every program; ``main([...])`` called from Python
+    leaves the session's JAX settings to the library's own programs.
     """
-    off = args.no_cache or os.environ.get("BCVT_NO_CACHE", "0").strip() not in ("", "0")
-    if off or not command_line:
-        return
-    import jax
+    if args.no_cache:
+        os.environ["BCVT_NO_CACHE"] = "1"
+    from .._programs import cache_dir, enable_compilation_cache
 
-    jax.config.update("jax_compilation_cache_dir", str(compilation_cache_dir()))
-    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    root = cache_dir()
+    if root is not None and command_line:
+        enable_compilation_cache(root)

@@ -88,8 +88,6 @@ def _params(args):
 
 
 def run(args: argparse.Namespace) -> None:
-    from tqdm import tqdm
-
     from .. import simulate
 
     p = _params(args)
@@ -102,13 +100,10 @@ def run(args: argparse.Namespace) -> None:
         raise BcvtError(f"--torque values must not be negative, got {torque.min():g}")
     if not args.duration > 0:
         raise BcvtError(f"--duration must be positive, got {args.duration:g} s")
-    rows = []
-    # one brake torque per call: same shape each time, so it compiles once
-    for tb in tqdm(torque, desc="brake torques", unit="torque", disable=None):
-        s = simulate(p, rpm, np.full_like(rpm, tb), duration=args.duration, n_samples=2)
-        for i in range(rpm.size):
-            rows.append([float(np.asarray(getattr(s, c))[i].reshape(-1)[0])
-                         for c, _ in COLUMNS])
+    grid_rpm, grid_torque = (a.reshape(-1) for a in np.meshgrid(rpm, torque))
+    s = simulate(p, grid_rpm, grid_torque, duration=args.duration, n_samples=2)
+    rows = [[float(np.asarray(getattr(s, c))[i].reshape(-1)[0]) for c, _ in COLUMNS]
+            for i in range(grid_rpm.size)]
     rows = np.array(rows)
     header = [c for c, _ in COLUMNS]
     if args.out:

@@ -23,6 +23,7 @@ as parameters the logs cannot determine.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import equinox as eqx
@@ -246,7 +247,8 @@ def fit(
     """
     fs = free_set(free, start, bounds)
     data = prepare_logs(logs, window=window, n_points=n_points)
-    pb = _Problem(fs=fs, start=start, data=data)
+    # the log names are for messages, not the program (which is kept across processes)
+    pb = _Problem(fs=fs, start=start, data=dataclasses.replace(data, names=()))
     y0 = fs.starts(start, n_starts, seed, spread=0.5)
     initial = evaluate(_residuals_and_channels, y0, pb, True)
     bad = [n for n, ok in zip(data.names, _solved(jax.tree.map(lambda a: a[0], initial[2])))

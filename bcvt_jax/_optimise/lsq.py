@@ -24,10 +24,10 @@ from collections.abc import Callable
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .._errors import RESULTS
+from .._programs import Program
 
 
 class LsqResult(eqx.Module):
@@ -87,19 +87,30 @@ class _Progress:
         self.stream.flush()
 
 
-@eqx.filter_jit
-def _linearise(residuals, ys, args, has_aux):
-    """Residuals, Jacobians and aux at every row of ``ys`` (one compiled program)."""
-    def one(y):
-        def f(v):
-            out = residuals(v, args)
-            r = out[0] if has_aux else out
-            return r, (r, out[1] if has_aux else None)
+_PROGRAMS: dict = {}
 
-        jac, (r, aux) = jax.jacfwd(f, has_aux=True)(y)
-        return r, jac, aux
 
-    return jax.vmap(one)(ys)
+def _linearise(residuals, has_aux: bool) -> Program:
+    """The program giving residuals, Jacobians and aux at every row of ``ys``
+    (one per residual function, kept across processes by :mod:`bcvt_jax._programs`)."""
+    key = (residuals, has_aux)
+    if key not in _PROGRAMS:
+        def program(ys, args):
+            def one(y):
+                def f(v):
+                    out = residuals(v, args)
+                    r = out[0] if has_aux else out
+                    return r, (r, out[1] if has_aux else None)
+
+                jac, (r, aux) = jax.jacfwd(f, has_aux=True)(y)
+                return r, jac, aux
+
+            return jax.vmap(one)(ys)
+
+        name = f"{residuals.__module__.rsplit('.', 1)[-1]}-{residuals.__name__.strip('_')}"
+        _PROGRAMS[key] = Program(program, name, lambda ys, args: (
+            f"the {name.split('-')[0]} residuals and their Jacobian ({ys.shape[0]} starts)"))
+    return _PROGRAMS[key]
 
 
 def evaluate(residuals, ys, args, has_aux=False):
@@ -108,7 +119,7 @@ def evaluate(residuals, ys, args, has_aux=False):
     A residual that is not finite marks a point where the model failed: that
     point's loss is infinite, so a step onto it is rejected and a start on it
     is dropped."""
-    r, jac, aux = _linearise(residuals, jnp.asarray(ys), args, has_aux)
+    r, jac, aux = _linearise(residuals, has_aux)(np.asarray(ys), args)
     r, jac = np.array(r), np.array(jac)  # writable copies
     ok = np.all(np.isfinite(r), axis=1) & np.all(np.isfinite(jac), axis=(1, 2))
     loss = 0.5 * np.sum(np.where(np.isfinite(r), r, 0.0) ** 2, axis=1)
