@@ -74,8 +74,9 @@ def main() -> None:
         floor = _run([sys.executable, "-c", "import jax"], env, tmp)
         imp = _run([sys.executable, "-c", "import bcvt_jax"], env, tmp)
         print(f"{'work':42} {'cold [s]':>9} {'warm [s]':>9} {'compute [s]':>12}")
-        print(f"{'python -c \"import jax\" (floor)':42} {floor:9.1f} {floor:9.1f}")
-        print(f"{'python -c \"import bcvt_jax\"':42} {imp:9.1f} {imp:9.1f}")
+        for name, wall in (("python -c 'import jax' (floor)", floor),
+                           ("python -c 'import bcvt_jax'", imp)):
+            print(f"{name:42} {wall:9.1f} {wall:9.1f}")
         for name, (cmd, expr) in JOBS.items():
             if any(w in name for w in skip):
                 continue
