@@ -70,7 +70,7 @@ def _point_text(rpm, brake_torque) -> str:
 def _finish(value, result, rpm, brake_torque, what: str, throw: bool):
     """Raise :class:`SolverError` naming the first failed point (``throw``, concrete
     values), attach a runtime check (under a user's trace), or return as is."""
-    bad = failed(result)
+    bad = jax.lax.stop_gradient(failed(result))  # concrete again under an eager jax.grad
     if isinstance(bad, jax.core.Tracer):
         return eqx.error_if(value, bad, f"bcvt: {what} failed: {RESULTS.solver_failed}")
     bad = np.asarray(bad)
