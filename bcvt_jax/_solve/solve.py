@@ -10,6 +10,8 @@ decide whether to raise.
 
 from __future__ import annotations
 
+import dataclasses
+
 import diffrax as dfx
 import equinox as eqx
 import jax
@@ -58,7 +60,7 @@ def split_options(opts: dict) -> tuple[dict, Options]:
     :class:`Options` from the rest). Unknown names raise :class:`ParameterError`."""
     opts = dict(opts)
     drive = {k: jnp.asarray(opts.pop(k), dtype=float) for k in DRIVE_KEYS if k in opts}
-    known = {f for f in Options.__dataclass_fields__}
+    known = {f.name for f in dataclasses.fields(Options)}
     unknown = [k for k in opts if k not in known]
     if unknown:
         raise ParameterError(f"unknown option {unknown[0]!r} (known: "
@@ -77,7 +79,7 @@ def check_points(rpm, brake_torque) -> tuple[np.ndarray, np.ndarray]:
                              f"{np.shape(brake_torque)}) do not broadcast together") from None
     bad = ~(np.isfinite(rpm) & (rpm > 0))
     if bad.any():
-        raise ParameterError(f"crank speed must be positive and finite, got rpm = "
+        raise ParameterError(f"rpm must be positive and finite (crank speed), got "
                              f"{rpm[bad].flat[0]:g}")
     bad = ~(np.isfinite(torque) & (torque >= 0))
     if bad.any():
