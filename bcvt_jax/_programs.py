@@ -142,7 +142,10 @@ def _rebuild(sk, leaves):
 
 
 def _say(message: str) -> None:
-    if os.environ.get("BCVT_QUIET", "0").strip() in ("", "0"):
+    """A notice on stderr when it is a terminal (pipes and logs stay clean), unless
+    ``BCVT_QUIET=1``."""
+    quiet = os.environ.get("BCVT_QUIET", "0").strip() not in ("", "0")
+    if not quiet and hasattr(sys.stderr, "isatty") and sys.stderr.isatty():
         print(message, file=sys.stderr, flush=True)
 
 
