@@ -32,7 +32,6 @@ import importlib.metadata
 import json
 import os
 import sys
-import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -42,6 +41,7 @@ import jax
 import numpy as np
 
 from ._errors import RESULTS
+from ._io import atomic_write
 
 _FORMAT = 1  # bump when the entry layout changes
 
@@ -248,24 +248,11 @@ class Program:
 
 
 def _write(path: Path, sig: str, skeleton, payload: bytes) -> None:
-    """Write an entry atomically; a failure to write only costs the next process time."""
+    """Write an entry whole or not at all; a failure to write only costs the next
+    process the time to trace again."""
     head = json.dumps({"sig": sig, "skeleton": skeleton}).encode()
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(len(head).to_bytes(8, "little") + head + bytes(payload))
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        atomic_write(path, len(head).to_bytes(8, "little") + head + bytes(payload))
     except OSError as e:
         warnings.warn(f"cannot keep the compiled program in {path.parent}: {e.strerror}",
                       CacheWarning, stacklevel=4)
-
-
-def program(name: str, describe=None):
-    """Decorator: ``fn`` as a :class:`Program` called ``name``."""
-    return lambda fn: Program(fn, name, describe)
