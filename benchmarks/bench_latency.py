@@ -1,6 +1,7 @@
 """What a user waits for: whole-process wall time of the first commands, with the
 program cache cold (a fresh temporary directory) and warm (the same directory,
-second run), beside ``python -c "import jax"`` (the floor) in the same run.
+second run), beside ``python -c "import jax"`` (the floor) in the same run;
+then, in one live session, what a new grid size costs beyond its compute.
 
     PYTHONPATH=. python benchmarks/bench_latency.py [--skip fit,design]
 
@@ -21,7 +22,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-LOGS = sorted(str(p) for p in (ROOT / "data/logs/processed").glob("cycles_*.csv"))[:12]
+# the 12 logs of optimize/fit_campaign.py
+LOGS = [str(ROOT / f"data/logs/processed/cycles_{r}rpm_{t}Nm.csv")
+        for r in (200, 300, 400, 500) for t in ("0", "2.5", "5")]
 
 API = ("import bcvt_jax as bcvt; p = bcvt.load_params('data/seed.toml'); "
        "print(bcvt.steady_speed_ratio(p, 450.0, 2.5))")
@@ -44,6 +47,16 @@ JOBS = {
          "{tmp}/design.toml", "--no-figure"], None),
 }
 
+NEW_GRID = """
+import time, numpy as np, bcvt_jax as bcvt
+p = bcvt.load_params('data/seed.toml')
+run = lambda rpm: bcvt.steady_speed_ratio(p, rpm, 2.5)
+run(np.arange(200.0, 601.0, 50.0))        # a 9-point grid: programs loaded or built
+t = time.perf_counter(); run(np.linspace(250.0, 550.0, 13)); first = time.perf_counter() - t
+t = time.perf_counter(); run(np.linspace(250.0, 550.0, 13)); again = time.perf_counter() - t
+print(first, again)
+"""
+
 COMPUTE = """
 import time, numpy as np, bcvt_jax as bcvt
 p = bcvt.load_params('data/seed.toml')
@@ -65,7 +78,9 @@ def _run(cmd, env, tmp) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--skip", default="", help="comma-separated words: skip rows naming them")
+    ap.add_argument("--skip", default="design",
+                    help="comma-separated words: skip rows naming them (default: design, "
+                         "minutes on 35 target points)")
     args = ap.parse_args()
     skip = [w for w in args.skip.split(",") if w]
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as tmp:
@@ -89,6 +104,12 @@ def main() -> None:
                                    capture_output=True, text=True)
                 compute = float(r.stdout.split()[-1]) if r.returncode == 0 else float("nan")
             print(f"{name:42} {cold:9.1f} {warm:9.1f} {compute:12.2f}", flush=True)
+        r = subprocess.run([sys.executable, "-c", NEW_GRID], cwd=ROOT, env=env,
+                           capture_output=True, text=True)
+        first, again = (float(x) for x in r.stdout.split()) if r.returncode == 0 else (
+            float("nan"),) * 2
+        print(f"new grid size (13 points after 9) in a live session: {first:.2f} s, "
+              f"{first - again:+.2f} s beyond its compute ({again:.2f} s)")
 
 
 if __name__ == "__main__":
