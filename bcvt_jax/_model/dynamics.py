@@ -13,14 +13,14 @@ tho, wo]`` [rad, rad/s]. Time in s, torques in N m.
 
 Smoothed clutch (Leamy and Wasfy 2002): ``T = kappa * ramp(slip)``, with
 ``ramp(x) = eps log(1 + exp(x / eps))``, a soft ``max(0, x)`` of corner width
-``eps`` [rad/s]. Choice of defaults (``_params.py``), measured against the
+``eps`` [rad/s]. Choice of defaults (``params.py``), measured against the
 event-driven ideal-clutch reference (tests/test_simulate.py):
 
 - ``kappa_sprag = kappa_ground = 3e3 N m s/rad``: the slip while engaged,
   ``T / kappa``, is at most 2.3 mrad/s at the rig's 7 N m, so the speed ratio
   is within ~0.2 % of the ideal clutch on the seed grid (1e3: 0.4 %, 1e4:
   0.04 %; the gap shrinks as kappa grows). The stiffness ``kappa / J_eff ~
-  3e6 /s`` costs an L-stable Rosenbrock solver (:mod:`._rodas`) little.
+  3e6 /s`` costs an L-stable Rosenbrock solver (:mod:`bcvt_jax._solve.rodas`) little.
 - ``sprag_eps = 1e-4 rad/s`` and ``w_reg = 1e-3 rad/s`` (brake and bearing
   ``tanh``): an overrunning clutch drags ``kappa eps exp(-|slip| / eps)``, nil
   beyond a few mrad/s; a braked output creeps ~1e-5 rad per throw. Sharper

@@ -78,7 +78,7 @@ class Params(eqx.Module):
     J_out: jnp.ndarray = _p(0.00161289)
     k_spring: jnp.ndarray = _p(24.07)
     c_spring: jnp.ndarray = _p(0.00175)
-    # Smoothed-clutch defaults (see _dynamics.py): slip while engaged T/kappa
+    # Smoothed-clutch defaults (see dynamics.py): slip while engaged T/kappa
     # <= 2.3 mrad/s at 7 N m (within ~0.2 % of the ideal clutch in speed ratio);
     # corners smooth enough (eps, w_reg) for gradients that match finite differences.
     kappa_sprag: jnp.ndarray = _p(3.0e3)

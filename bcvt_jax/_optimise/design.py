@@ -7,7 +7,7 @@ design must stay buildable (:class:`Constraints`): a Grashof crank-rocker with
 a margin, a transmission angle inside limits over the whole cycle, link
 lengths inside bounds, peak link force and beam bending stress under limits,
 and enough spring travel to engage at every target point. Bounds are kept by
-the transform of :mod:`._freeparams`; the other constraints by penalty
+the transform of :mod:`.freeparams`; the other constraints by penalty
 residuals whose weight grows until the design is feasible.
 
 Peak link force and beam stress are the pseudo-static estimates at the

@@ -6,7 +6,7 @@ the rig's DAQ export (docs/formats.md) with square-wave encoder channels at
 ``cycles_per_rev``, index pulses, electrical noise on every channel and
 strain-gauge noise at a given signal-to-noise ratio (seed: torque 6.7 dB in
 the worst case, link force -6.3 dB). The encoder phases follow the
-conventions decoded by :mod:`bcvt_jax._rig_read`.
+conventions decoded by :mod:`bcvt_jax._rig.read`.
 
 Traces come from the dynamic model on its steady state (:func:`model_traces`)
 or, for tests, from the rigid kinematics with an ideal clutch
