@@ -108,8 +108,8 @@ def test_two_processes_filling_one_cache_both_succeed(tmp_path):
 
 def test_settled_ratio_is_the_same_with_and_without_the_cache(cache, monkeypatch):
     p = bcvt.Params()
-    cached = bcvt.steady_speed_ratio(p, [300.0, 450.0], [2.5, 0.0])
+    cached = bcvt.steady_speed_ratio(p, 450.0, 2.5)
     assert any(cache.iterdir())
     monkeypatch.setenv("BCVT_NO_CACHE", "1")
-    fresh = bcvt.steady_speed_ratio(p, [300.0, 450.0], [2.5, 0.0])
+    fresh = bcvt.steady_speed_ratio(p, 450.0, 2.5)
     np.testing.assert_array_equal(np.asarray(cached), np.asarray(fresh))
