@@ -42,9 +42,9 @@ JOBS = {
         [sys.executable, "-c", API], "bcvt.steady_speed_ratio(p, 450.0, 2.5)"),
     "bcvt fit, 12 shipped logs": (
         ["bcvt", "fit", *LOGS, "--out", "{tmp}/fitted.toml", "--no-figure"], None),
-    "bcvt design (campaign curve as target)": (
-        ["bcvt", "design", "--target", "data/logs/campaign.csv", "--out",
-         "{tmp}/design.toml", "--no-figure"], None),
+    "bcvt design, 12-point target, 5 free": (
+        ["bcvt", "design", "--target", "{tmp}/target.csv", "--out", "{tmp}/design.toml",
+         "--no-figure"], None),
 }
 
 NEW_GRID = """
@@ -65,6 +65,15 @@ f(); t = time.perf_counter(); f(); print(time.perf_counter() - t)
 """
 
 
+def _design_target(path: Path) -> None:
+    """12 points of the shipped (synthetic) campaign as a design target."""
+    rows = (ROOT / "data/logs/campaign.csv").read_text().splitlines()[1:]
+    keep = [r.split(",")[:3] for r in rows
+            if r.split(",")[0] in ("300", "400", "450", "500") and r.split(",")[1] in
+            ("0", "2.5", "5")]
+    path.write_text("rpm,brake_torque,speed_ratio\n" + "".join(",".join(r) + "\n" for r in keep))
+
+
 def _run(cmd, env, tmp) -> float:
     cmd = [c.replace("{tmp}", tmp) for c in cmd]
     t0 = time.perf_counter()
@@ -78,12 +87,11 @@ def _run(cmd, env, tmp) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--skip", default="design",
-                    help="comma-separated words: skip rows naming them (default: design, "
-                         "minutes on 35 target points)")
+    ap.add_argument("--skip", default="", help="comma-separated words: skip rows naming them")
     args = ap.parse_args()
     skip = [w for w in args.skip.split(",") if w]
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as tmp:
+        _design_target(Path(tmp) / "target.csv")
         env = {**os.environ, "BCVT_CACHE_DIR": cache, "BCVT_NO_CACHE": "0", "BCVT_QUIET": "1",
                "PYTHONPATH": str(ROOT)}
         floor = _run([sys.executable, "-c", "import jax"], env, tmp)

@@ -71,3 +71,20 @@ def test_unrolled_lu_solves_like_numpy(n):
     x = jax.vmap(lambda m, r: lu_solve(lu_factor(m), r))(jnp.asarray(a), jnp.asarray(b))
     want = np.linalg.solve(a, b[..., None])[..., 0]
     np.testing.assert_allclose(np.asarray(x), want, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("n", [4, 6, 8, 10])
+def test_step_solve_is_the_same_on_both_sides_of_the_unroll_limit(n, monkeypatch):
+    """The step's linear solve (unrolled up to UNROLL_MAX states, LAPACK beyond)
+    gives the same answer either way, so the limit changes speed, not results."""
+    from bcvt_jax._solve import rodas
+
+    rng = np.random.default_rng(n)
+    a = jnp.asarray(rng.normal(size=(20, n, n)) + 3 * np.eye(n))
+    b = jnp.asarray(rng.normal(size=(20, n)))
+    got = {}
+    for limit in (0, 100):  # LAPACK everywhere, unrolled everywhere
+        monkeypatch.setattr(rodas, "UNROLL_MAX", limit)
+        got[limit] = np.asarray(jax.vmap(lambda m, r: rodas.step_solver(m)(r))(a, b))
+    np.testing.assert_allclose(got[0], got[100], rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(got[0], np.linalg.solve(a, b[..., None])[..., 0], rtol=1e-10)

@@ -30,6 +30,7 @@ from typing import ClassVar
 import diffrax as dfx
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 
 # Hairer-Wanner RODAS coefficients (rodas.f, ROCOE with METH = 1).
 _GAMMA = 0.25
@@ -85,6 +86,22 @@ class RodasInterpolation(dfx.AbstractLocalInterpolation):
         if t1 is None:
             return self._at(t0)
         return self._at(t1) - self._at(t0)
+
+
+#: Largest state for the unrolled LU (:func:`lu_factor`): faster there and it
+#: vectorises over a vmapped batch; beyond it (three or more sprag units) LAPACK's
+#: LU is faster per matrix and compiles in a fraction of the time (unrolled at 10
+#: states: 416 us against 289 us a factorisation, 26 s against 1.5 s to compile).
+UNROLL_MAX = 6
+
+
+def step_solver(a):
+    """A linear solve ``b -> a^-1 b`` for the step matrix ``a``."""
+    if a.shape[0] <= UNROLL_MAX:
+        lu = lu_factor(a)
+        return lambda rhs: lu_solve(lu, rhs)
+    lu = jax.scipy.linalg.lu_factor(a)
+    return lambda rhs: jax.scipy.linalg.lu_solve(lu, rhs)
 
 
 def _combine(coeffs, us):
@@ -161,8 +178,7 @@ class Rodas4(dfx.AbstractAdaptiveSolver):
         # parts of f, such as the drive, are not differentiated n times)
         f0, f_t = jax.jvp(lambda t: f(t, y0), (t0,), (jnp.ones_like(t0),))
         jac = jax.jacfwd(lambda y: f(t0, y))(y0)
-        lu = lu_factor(jnp.eye(n, dtype=y0.dtype) / (h * _GAMMA) - jac)
-        solve = lambda rhs: lu_solve(lu, rhs)  # noqa: E731
+        solve = step_solver(jnp.eye(n, dtype=y0.dtype) / (h * _GAMMA) - jac)
 
         us = [solve(f0 + h * _D[0] * f_t)]
         for i in range(1, 5):
