@@ -21,9 +21,12 @@ def read_csv_columns(path, required: Sequence[str]) -> dict[str, np.ndarray]:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ParameterError(f"table {str(path)!r} not found") from None
+    except UnicodeDecodeError as e:
+        raise ParameterError(f"table {str(path)!r} is not UTF-8 text (byte {e.start}); save "
+                             "it as UTF-8 CSV") from None
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise ParameterError(f"{path.name}: the table is empty")

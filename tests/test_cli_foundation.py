@@ -49,3 +49,28 @@ def test_bad_parameter_file_gives_one_line_and_status_2(tmp_path, text, word):
     assert len(lines) == 1 and lines[0].startswith("bcvt: error:") and word in lines[0]
     assert "Traceback" not in proc.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["kinematics", "--out", "{d}/k.png"], "two outputs would be written"),
+        (["kinematics", "--out", "{d}/k.csv", "--figure", "{d}/k.xyz"], "unknown format '.xyz'"),
+        (["simulate", "--rpm", "300", "--out", "{d}/s.png", "--plot"], "two outputs"),
+        (["process", "{d}/raw.txt", "--out", "{d}/raw.txt"], "is also an input"),
+        (["kinematics", "--out", "/dev/null", "--no-figure"], "not a regular file"),
+        (["pseudostatic", "--params", "{d}/latin1.toml", "--out", "{d}/p.csv"], "not UTF-8"),
+        (["kinematics", "--out", "{d}/afile/k.csv", "--no-figure"], "afile"),
+    ],
+)
+def test_outputs_that_would_clash_are_refused_before_anything_is_written(tmp_path, capsys, args,
+                                                                         words):
+    (tmp_path / "raw.txt").write_text("not read: refused before reading\n")
+    (tmp_path / "latin1.toml").write_bytes("[params]\n# r\xe9glage\nr2 = 0.03\n".encode("latin-1"))
+    (tmp_path / "afile").write_text("a file where a folder is needed\n")
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert main([a.replace("{d}", str(tmp_path)) for a in args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("bcvt: error:") and words in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    assert (tmp_path / "raw.txt").read_text().startswith("not read")

@@ -33,20 +33,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from .. import BcvtError
+    from ._common import plan_outputs
 
     args = build_parser().parse_args(argv)
     try:
+        plan_outputs(args)
         _enable_compilation_cache(args, command_line=argv is None)
         args.run(args)
     except BcvtError as e:
         print(f"bcvt: error: {e}", file=sys.stderr)
         return 2
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as e:
-        print(f"bcvt: error: {e.strerror}: {e.filename}", file=sys.stderr)
-        return 2
     except BrokenPipeError:  # output piped into `head` and the like
         sys.stderr.close()
         return 0
+    except OSError as e:  # a missing input, a full disk, a read-only folder, ...
+        where = f": {e.filename}" if e.filename else ""
+        print(f"bcvt: error: {e.strerror or e}{where}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("bcvt: interrupted", file=sys.stderr)
         return 130

@@ -54,6 +54,52 @@ def save_figure(fig, path) -> None:
     save(fig, path)
 
 
+#: File formats a figure can be saved in (matplotlib's Agg and vector backends).
+FIGURE_FORMATS = ("png", "pdf", "svg", "svgz", "eps", "ps", "jpg", "jpeg", "tif", "tiff",
+                  "webp", "pgf")
+
+
+def check_figure(path: Path) -> Path:
+    """``path`` if matplotlib can write a figure in its format, else a one-line error."""
+    if path.suffix.lstrip(".").lower() not in FIGURE_FORMATS:
+        raise BcvtError(f"figure {str(path)!r}: unknown format {path.suffix or '(none)'!r} "
+                        f"(use .{', .'.join(FIGURE_FORMATS)})")
+    return path
+
+
+def plan_outputs(args: argparse.Namespace) -> None:
+    """Refuse, before anything is computed or written, outputs that would clash:
+    a figure in an unknown format, two outputs on one path, an output on an input,
+    an output onto something that is not a regular file (a device, a fifo)."""
+    outs = [Path(p) for p in (getattr(args, "out", None),) if p]
+    fig = figure_path(args) if hasattr(args, "no_figure") else None
+    if fig is not None:
+        outs.append(check_figure(fig))
+    if getattr(args, "plot", None) is not None:
+        outs.append(check_figure(plot_path(args)))
+    ins = [getattr(args, k, None) for k in ("params", "target", "log", "params_grid")]
+    ins += list(getattr(args, "logs", None) or [])
+    ins = {Path(p).resolve() for p in ins if p}
+    seen: dict[Path, Path] = {}
+    for out in outs:
+        key = out.resolve()
+        if key in seen:
+            raise BcvtError(f"two outputs would be written to {str(out)!r}: give --figure "
+                            "(or --plot) another name")
+        if key in ins:
+            raise BcvtError(f"output {str(out)!r} is also an input: it would be replaced")
+        if out.exists() and not out.is_file():
+            raise BcvtError(f"output {str(out)!r} is not a regular file")
+        seen[key] = out
+
+
+def plot_path(args: argparse.Namespace) -> Path:
+    """``--plot FILE``, or with a bare ``--plot`` the ``--out`` path with ``.png``."""
+    if args.plot:
+        return Path(args.plot)
+    return Path(args.out).with_suffix(".png") if args.out else Path("simulate.png")
+
+
 def figure_path(args: argparse.Namespace) -> Path | None:
     """``--figure`` if given, else the ``--out`` path with ``.png``; None with --no-figure."""
     if getattr(args, "no_figure", False):

@@ -12,6 +12,7 @@ from ._common import (
     add_params_option,
     number_list,
     params_from_args,
+    plot_path,
     print_table,
     save_figure,
     write_csv,
@@ -114,15 +115,9 @@ def run(args: argparse.Namespace) -> None:
         print(f"note: {int(unsettled.sum())} point(s) have no stable period-1 orbit "
               "(settled = 0): the response there is period-2 or not settled")
     if args.plot is not None:
-        _plot(rows, _path(args.plot, args.out, ".png", "simulate.png"))
+        _plot(rows, plot_path(args))
     if args.trace:
         _trace(p, args.trace, args.out)
-
-
-def _path(given: str, out: str | None, suffix: str, default: str) -> Path:
-    if given:
-        return Path(given)
-    return Path(out).with_suffix(suffix) if out else Path(default)
 
 
 def _plot(rows, path: Path) -> None:

@@ -269,6 +269,9 @@ def read_parameter_file(path: str | os.PathLike) -> tuple[Params, dict[str, Any]
         raise ParameterError(f"parameter file {str(path)!r} not found") from None
     except tomllib.TOMLDecodeError as e:
         raise ParameterError(f"parameter file {str(path)!r} is not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ParameterError(f"parameter file {str(path)!r} is not UTF-8 text (byte "
+                             f"{e.start}); save it as UTF-8") from None
     for table in doc:
         if table not in KNOWN_TABLES:
             raise ParameterError(
