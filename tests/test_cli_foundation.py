@@ -74,3 +74,26 @@ def test_outputs_that_would_clash_are_refused_before_anything_is_written(tmp_pat
     assert len(err) == 1 and err[0].startswith("bcvt: error:") and words in err[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == before
     assert (tmp_path / "raw.txt").read_text().startswith("not read")
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["simulate", "--rpm", "1:1e12:1"], "at most 10000"),
+        (["simulate", "--rpm", "300", "--torque", "inf"], "finite"),
+        (["simulate", "--rpm", "300", "--units", "100000"], "n_units' must be 1 .. 32"),
+        (["simulate", "--rpm", "100:1100:1", "--torque", "0:20:0.1"], "at most 100000"),
+        (["fit", "data/logs/processed/cycles_300rpm_2.5Nm.csv", "--points", "0"], "--points"),
+    ],
+)
+def test_sizes_and_values_are_checked_before_any_work(tmp_path, capsys, args, words):
+    """Limits come before allocation: a huge range, a non-finite value or an absurd
+    number of units is refused at once, and nothing is written."""
+    out = tmp_path / ("f.toml" if args[0] == "fit" else "t.csv")
+    try:
+        status = main([*args, "--out", str(out)])
+    except SystemExit as e:  # argparse's own refusal of a malformed option
+        status = e.code
+    assert status == 2
+    assert words in capsys.readouterr().err
+    assert not out.exists()

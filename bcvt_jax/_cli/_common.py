@@ -9,24 +9,39 @@ import numpy as np
 
 from .. import BcvtError, Params, load_params, write_csv  # noqa: F401  (write_csv: for subcommands)
 
+#: Most values one list or range on the command line may give.
+MAX_VALUES = 10_000
+#: Most operating points one simulation run may hold.
+MAX_POINTS = 100_000
+
 
 def number_list(text: str) -> np.ndarray:
-    """``"200,250,300"`` or ``"200:600:50"`` (start:stop:step, stop included)."""
+    """``"200,250,300"`` or ``"200:600:50"`` (start:stop:step, stop included);
+    finite numbers, at most :data:`MAX_VALUES` of them."""
+    bad = argparse.ArgumentTypeError(
+        f"{text!r} is not a list like 200,250,300 or a range like 200:600:50")
     try:
         if ":" in text:
             parts = [float(x) for x in text.split(":")]
-            if len(parts) != 3:
-                raise ValueError
+            if len(parts) != 3 or not np.all(np.isfinite(parts)):
+                raise bad
             start, stop, step = parts
             if step <= 0 or stop < start:
-                raise ValueError
-            n = int(np.floor((stop - start) / step + 1e-9)) + 1
-            return start + step * np.arange(n)
-        return np.array([float(x) for x in text.split(",") if x.strip()])
+                raise bad
+            n = (stop - start) / step + 1
+            if n > MAX_VALUES:
+                raise argparse.ArgumentTypeError(
+                    f"{text!r} gives {n:.3g} values; at most {MAX_VALUES}")
+            return start + step * np.arange(int(np.floor(n - 1 + 1e-9)) + 1)
+        values = np.array([float(x) for x in text.split(",") if x.strip()])
     except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not a list like 200,250,300 or a range like 200:600:50"
-        ) from None
+        raise bad from None
+    if not np.all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(f"{text!r}: values must be finite numbers")
+    if values.size > MAX_VALUES:
+        raise argparse.ArgumentTypeError(f"{text!r} gives {values.size} values; at most "
+                                         f"{MAX_VALUES}")
+    return values
 
 
 def add_params_option(parser: argparse.ArgumentParser) -> None:

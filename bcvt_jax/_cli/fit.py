@@ -53,6 +53,8 @@ def run(args) -> None:
     start, tables = read_parameter_file(args.params) if args.params else (Params(), {})
     rig = rig_calibration(tables.get("rig"))
     _common.require(args.starts >= 1, "--starts must be at least 1")
+    _common.require(2 <= args.points <= 10_000, f"--points must be 2 .. 10000, got {args.points}")
+    _common.require(args.max_steps >= 1, "--max-steps must be at least 1")
     logs = [read_log(path, rig=rig, params=start) for path in args.logs]
     for log in logs:
         for w in log.warnings:

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import BcvtError
+from .. import BcvtError, validate
 from ._common import (
+    MAX_POINTS,
     add_params_option,
     number_list,
     params_from_args,
@@ -82,9 +83,7 @@ def add_parser(subparsers) -> None:
 def _params(args):
     p = params_from_args(args)
     if args.units is not None:
-        if args.units < 1:
-            raise BcvtError(f"--units must be at least 1, got {args.units}")
-        p = p.replace(n_units=args.units)
+        p = validate(p.replace(n_units=args.units))
     return p
 
 
@@ -99,8 +98,11 @@ def run(args: argparse.Namespace) -> None:
         raise BcvtError(f"--rpm values must be positive, got {rpm.min():g}")
     if np.any(torque < 0):
         raise BcvtError(f"--torque values must not be negative, got {torque.min():g}")
-    if not args.duration > 0:
-        raise BcvtError(f"--duration must be positive, got {args.duration:g} s")
+    if not 0 < args.duration <= 600:
+        raise BcvtError(f"--duration must be positive and at most 600 s, got {args.duration:g} s")
+    if rpm.size * torque.size > MAX_POINTS:
+        raise BcvtError(f"--rpm x --torque is {rpm.size * torque.size} points; at most "
+                        f"{MAX_POINTS} in one run (split the grid)")
     grid_rpm, grid_torque = (a.reshape(-1) for a in np.meshgrid(rpm, torque))
     s = simulate(p, grid_rpm, grid_torque, duration=args.duration, n_samples=2)
     rows = [[float(np.asarray(getattr(s, c))[i].reshape(-1)[0]) for c, _ in COLUMNS]

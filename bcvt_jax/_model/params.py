@@ -126,6 +126,9 @@ class Params(eqx.Module):
 
 PARAMETER_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Params))
 CURVE_NAMES = ("spring_deflection", "spring_torque")
+#: Most sprag units a model may have: the state grows as 2 n + 2 and each step
+#: factorises an (2 n + 2)-square matrix, so beyond this memory and time run away.
+MAX_UNITS = 32
 SCALAR_NAMES: tuple[str, ...] = tuple(
     n for n in PARAMETER_NAMES if n not in CURVE_NAMES and n != "n_units"
 )
@@ -209,8 +212,8 @@ def validate(p: Params) -> Params:
             raise ParameterError(
                 f"parameter {name!r} must not be negative, got {v:g} {UNITS[name]}"
             )
-    if p.n_units < 1:
-        raise ParameterError(f"parameter 'n_units' must be at least 1, got {p.n_units}")
+    if not 1 <= p.n_units <= MAX_UNITS:
+        raise ParameterError(f"parameter 'n_units' must be 1 .. {MAX_UNITS}, got {p.n_units}")
     _validate_curve(p)
     check_linkage(p)
     return p

@@ -18,6 +18,7 @@ is designed to carry, not inertial peaks.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -77,8 +78,8 @@ class Constraints:
             if k not in known:
                 raise ParameterError(
                     f"unknown constraint {k!r} (known: {', '.join(sorted(known))})")
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ParameterError(f"constraint {k!r} must be a number, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ParameterError(f"constraint {k!r} must be a finite number, got {v!r}")
         c = cls(**{k: float(v) for k, v in table.items()})
         if not 0 < c.link_min < c.link_max:
             raise ParameterError("constraints need 0 < link_min < link_max")
