@@ -55,7 +55,8 @@ def read_csv_columns(path, required: Sequence[str]) -> dict[str, np.ndarray]:
 
 
 def atomic_write(path: str | os.PathLike, data: bytes | str) -> None:
-    """Write a file whole or not at all (temporary file, then rename)."""
+    """Write a file whole or not at all (temporary file, then rename); a file that
+    is replaced keeps its permissions."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     raw = data.encode() if isinstance(data, str) else data
@@ -63,9 +64,13 @@ def atomic_write(path: str | os.PathLike, data: bytes | str) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(raw)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; give it the usual mode
+        try:  # an existing file keeps its mode
+            mode = path.stat().st_mode & 0o7777
+        except FileNotFoundError:  # mkstemp makes it private; give it the usual mode
+            umask = os.umask(0)
+            os.umask(umask)
+            mode = 0o666 & ~umask
+        os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

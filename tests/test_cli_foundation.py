@@ -97,3 +97,14 @@ def test_sizes_and_values_are_checked_before_any_work(tmp_path, capsys, args, wo
     assert status == 2
     assert words in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_replaced_output_keeps_its_mode_and_no_temporary_file_remains(tmp_path):
+    from bcvt_jax import atomic_write
+
+    out = tmp_path / "private.csv"
+    out.write_text("old\n")
+    out.chmod(0o600)
+    atomic_write(out, "new\n")
+    assert out.read_text() == "new\n" and (out.stat().st_mode & 0o777) == 0o600
+    assert [p.name for p in tmp_path.iterdir()] == ["private.csv"]
