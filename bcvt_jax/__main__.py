@@ -1,5 +1,7 @@
+"""``python -m bcvt_jax``: the ``bcvt`` command."""
+
 import sys
 
-from ._cli import main
+from _bcvt_main import main
 
 sys.exit(main())

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import tempfile
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -54,13 +56,24 @@ def read_csv_columns(path, required: Sequence[str]) -> dict[str, np.ndarray]:
     return {h: data[:, j] for j, h in enumerate(header)}
 
 
-def atomic_write(path: str | os.PathLike, data: bytes | str) -> None:
+#: Temporary files not yet renamed into place, removed by :func:`discard_pending`
+#: (an interrupted ``bcvt`` run leaves none behind).
+_PENDING: set[str] = set()
+#: The renames of the open :func:`outputs_together` block, if one is open.
+_HELD: list[tuple[str, Path]] | None = None
+#: Held while files are being renamed into place, so a signal waits for the last one.
+COMMIT_LOCK = threading.RLock()
+
+
+def atomic_write(path: str | os.PathLike, data: bytes | str, *, hold: bool = True) -> None:
     """Write a file whole or not at all (temporary file, then rename); a file that
-    is replaced keeps its permissions."""
+    is replaced keeps its permissions. Inside :func:`outputs_together` (and with
+    ``hold``) the rename waits for the end of the block."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     raw = data.encode() if isinstance(data, str) else data
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    _PENDING.add(tmp)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(raw)
@@ -71,11 +84,47 @@ def atomic_write(path: str | os.PathLike, data: bytes | str) -> None:
             os.umask(umask)
             mode = 0o666 & ~umask
         os.chmod(tmp, mode)
+        if hold and _HELD is not None:
+            _HELD.append((tmp, path))
+            return
         os.replace(tmp, path)
+        _PENDING.discard(tmp)
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        _remove(tmp)
         raise
+
+
+@contextlib.contextmanager
+def outputs_together():
+    """Every file written inside the block lands at its end, or (on any error) none
+    does: a run that writes a table and a figure never leaves only the table."""
+    global _HELD
+    outer, _HELD = _HELD, []
+    held = _HELD
+    try:
+        yield
+    except BaseException:
+        for tmp, _ in held:
+            _remove(tmp)
+        raise
+    finally:
+        _HELD = outer
+    with COMMIT_LOCK:
+        for tmp, path in held:
+            os.replace(tmp, path)
+            _PENDING.discard(tmp)
+
+
+def discard_pending() -> None:
+    """Remove every temporary output not yet renamed into place (interrupted run)."""
+    for tmp in list(_PENDING):
+        _remove(tmp)
+
+
+def _remove(tmp: str) -> None:
+    _PENDING.discard(tmp)
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(tmp)
 
 
 def write_csv(path: str | Path, header: list[str], rows: np.ndarray, fmt: str = "%.10g") -> None:

@@ -252,7 +252,7 @@ def _write(path: Path, sig: str, skeleton, payload: bytes) -> None:
     process the time to trace again."""
     head = json.dumps({"sig": sig, "skeleton": skeleton}).encode()
     try:
-        atomic_write(path, len(head).to_bytes(8, "little") + head + bytes(payload))
+        atomic_write(path, len(head).to_bytes(8, "little") + head + bytes(payload), hold=False)
     except OSError as e:
         warnings.warn(f"cannot keep the compiled program in {path.parent}: {e.strerror}",
                       CacheWarning, stacklevel=4)

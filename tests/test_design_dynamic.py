@@ -41,14 +41,19 @@ def test_dynamic_objective_jacobian_matches_finite_differences():
                   model="dynamic", options=tight)
     y = fs.to_y(SEED)
     err = lambda v: _residuals_and_ratio(v, pb)[0][:2]  # noqa: E731  (the speed-ratio part)
-    jac = np.asarray(jax.jacfwd(err)(y))
+    steps = jnp.concatenate([h * jnp.eye(y.size) for h in (5e-3, 1e-2)])
+    # one program: the Jacobian, and the residuals at y +- h e_i for both h
+    jac, vals = jax.jit(lambda y: (jax.jacfwd(err)(y),
+                                   jax.vmap(err)(jnp.concatenate([y + steps, y - steps]))))(y)
+    jac, vals = np.asarray(jac), np.asarray(vals)
+    n = y.size
 
-    def central(h):
-        e = h * jnp.eye(y.size)
-        vals = jax.vmap(err)(jnp.concatenate([y + e, y - e]))
-        return np.asarray((vals[: y.size] - vals[y.size:]) / (2 * h)).T
+    def central(k):  # k = 0: h = 5e-3, k = 1: h = 1e-2
+        h = (5e-3, 1e-2)[k]
+        plus, minus = vals[k * n:(k + 1) * n], vals[2 * n + k * n:2 * n + (k + 1) * n]
+        return ((plus - minus) / (2 * h)).T
 
-    fd = (4 * central(5e-3) - central(1e-2)) / 3
+    fd = (4 * central(0) - central(1)) / 3
     big = np.abs(fd) > 1e-3 * np.abs(fd).max()
     np.testing.assert_allclose(jac[big], fd[big], rtol=1e-4)
 

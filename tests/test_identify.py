@@ -34,28 +34,42 @@ def logs():
     return [_log(TRUE, rpm, t, i) for i, (rpm, t) in enumerate(points)]
 
 
+#: The fitted set: the seed's three, and the beam's modulus, which enters the
+#: stress and not the dynamics, so no log can tell it. Every fit in this file
+#: uses this set, six logs and 50 points, so all share one compiled program.
+FREE = ("bearing_tau0", "bearing_tau_sat", "c_spring", "beam_E")
+POINTS = 50
+SHIPPED = [f"data/logs/processed/cycles_{rpm}rpm_{t}Nm.csv"
+           for rpm in (200, 300, 400) for t in ("0", "5")]
+
+
+@pytest.fixture(scope="module")
+def fitted(logs):
+    return fit(logs, SEED, free=FREE, n_points=POINTS, max_steps=15, progress=False)
+
+
 @pytest.mark.slow
-def test_fit_recovers_known_parameters_within_their_errors(logs):
-    r = fit(logs, SEED, n_points=50, max_steps=15, progress=False)
+def test_fit_recovers_known_parameters_within_their_errors(fitted):
+    r = fitted
     got = {k: float(getattr(r.params, k)) for k in r.free}
     want = {k: float(getattr(TRUE, k)) for k in r.free}
     assert got["bearing_tau0"] == pytest.approx(want["bearing_tau0"], rel=0.05)
     assert got["bearing_tau_sat"] == pytest.approx(want["bearing_tau_sat"], rel=0.05)
     assert got["c_spring"] == pytest.approx(want["c_spring"], rel=0.20)
-    for k in r.free:  # the true values lie within three standard errors
+    for k in FREE[:3]:  # the true values lie within three standard errors
         assert 0 < r.stderr[k] < 0.05 * want[k]
         assert abs(got[k] - want[k]) < 3 * r.stderr[k], (k, got[k], want[k], r.stderr[k])
-    assert r.unidentifiable == ()
-    assert r.correlation.shape == (3, 3)
-    np.testing.assert_allclose(np.diag(r.correlation), 1.0)
+    assert r.correlation.shape == (4, 4)
+    np.testing.assert_allclose(np.diag(r.correlation)[:3], 1.0)
 
 
-def test_parameters_the_logs_cannot_determine_are_flagged(logs):
+@pytest.mark.slow
+def test_parameters_the_logs_cannot_determine_are_flagged(fitted):
     """The beam's modulus enters the stress, not the dynamics: no log can tell it."""
-    r = fit(logs[-2:], TRUE, free=("bearing_tau_sat", "beam_E"), n_points=30, max_steps=1,
-            progress=False)
-    assert r.unidentifiable == ("beam_E",)
-    assert r.stderr["beam_E"] > float(TRUE.beam_E)
+    assert fitted.unidentifiable == ("beam_E",)
+    assert fitted.stderr["beam_E"] > float(TRUE.beam_E)
+    assert float(fitted.params.beam_E) == pytest.approx(float(SEED.beam_E), rel=1e-12)  # unmoved
+    assert np.isnan(fitted.correlation[3]).all() and np.isnan(fitted.correlation[:, 3]).all()
 
 
 def test_bad_fit_input_gives_one_line_errors(logs, tmp_path):
@@ -83,9 +97,10 @@ def test_a_diverging_fit_is_one_line_and_writes_nothing(logs, tmp_path, monkeypa
 
     monkeypatch.setattr(identify, "least_squares", diverging)
     with pytest.raises(bcvt.FitError, match="diverged"):
-        fit(logs[-1:], SEED, progress=False)
+        fit(logs, SEED, free=FREE, n_points=POINTS, progress=False)
     out = tmp_path / "fitted.toml"
-    assert main(["fit", "data/logs/processed/cycles_300rpm_2.5Nm.csv", "--out", str(out)]) == 2
+    assert main(["fit", *SHIPPED, "--free", ",".join(FREE), "--points", str(POINTS),
+                 "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "diverged" in err[0]
     assert not out.exists()

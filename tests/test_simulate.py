@@ -146,7 +146,8 @@ def test_energy_balance_over_a_steady_cycle(grid, point):
 
 def test_low_speed_approaches_pseudo_static():
     p = Params()
-    sim = simulate(p, [60.0, 60.0], [0.0, 2.5], n_samples=2)
+    # the grid's options, so the grid's compiled program serves
+    sim = simulate(p, [60.0, 60.0], [0.0, 2.5], n_samples=2, samples_per_cycle=SPC)
     swing = float(rocker_extremes(p).swing)
     for j, tb in enumerate([0.0, 2.5]):
         want = (swing - (tb + 0.09) / 24.07) / (2 * math.pi)
@@ -171,14 +172,18 @@ def test_gradients_match_central_differences():
         return steady_speed_ratio(p.replace(**dict(zip(names, v[:4]))), 400.0, v[4], **kw)
 
     v0 = jnp.array([float(getattr(p, n)) for n in names] + [2.5])
-    g = np.asarray(jax.grad(f)(v0))
+    rels = (5e-3, 1e-2)
+    steps = jnp.concatenate([jnp.diag(rel * v0) for rel in rels])
+    # one program: the gradient, and f at v0 +- h e_i for both steps
+    g, vals = jax.jit(lambda v: (jax.grad(f)(v),
+                                 jax.vmap(f)(jnp.concatenate([v + steps, v - steps]))))(v0)
+    g, vals = np.asarray(g), np.asarray(vals)
 
-    def central(rel):
-        h = rel * np.asarray(v0)
-        vals = np.asarray(jax.vmap(f)(jnp.concatenate([v0 + jnp.diag(h), v0 - jnp.diag(h)])))
-        return (vals[:5] - vals[5:]) / (2 * h)
+    def central(k):  # k = 0: steps of 0.5 %, k = 1: of 1 %
+        h = rels[k] * np.asarray(v0)
+        return (vals[5 * k:5 * k + 5] - vals[10 + 5 * k:15 + 5 * k]) / (2 * h)
 
-    fd = (4 * central(5e-3) - central(1e-2)) / 3
+    fd = (4 * central(0) - central(1)) / 3
     np.testing.assert_allclose(g, fd, rtol=1e-4)
 
 

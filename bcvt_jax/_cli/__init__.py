@@ -2,7 +2,8 @@
 
 Each subcommand module defines ``add_parser(subparsers)`` and ``run(args)``;
 they stay thin over the library. Any :class:`~bcvt_jax.BcvtError` (or a
-missing file) becomes one line on stderr and exit status 2.
+missing file) becomes one line on stderr and exit status 2. The files a command
+writes land together at its end, or none does.
 """
 
 from __future__ import annotations
@@ -32,14 +33,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one ``bcvt`` command (``argv`` None: the process's own arguments; the
+    ``bcvt`` script first sets up signal handling, :mod:`_bcvt_main`)."""
     from .. import BcvtError
+    from .._io import outputs_together
     from ._common import plan_outputs
 
     args = build_parser().parse_args(argv)
     try:
         plan_outputs(args)
         _enable_compilation_cache(args, command_line=argv is None)
-        args.run(args)
+        with outputs_together():
+            args.run(args)
     except BcvtError as e:
         print(f"bcvt: error: {e}", file=sys.stderr)
         return 2

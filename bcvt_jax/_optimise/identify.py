@@ -327,6 +327,7 @@ def _summarise(fs: FreeSet, start: Params, pb: _Problem, y, loss: float, steps: 
         d = np.where(np.abs(vt[~keep]).max(axis=0) > 0.3, np.inf, d)
     stderr = d * np.abs(x)
     corr = cov_rel / np.outer(d, d)
+    corr[~np.isfinite(d)] = corr[:, ~np.isfinite(d)] = np.nan  # no correlation to speak of
     weak = {k for k, e in zip(fs.names, d) if e > 0.5}  # relative standard error > 50 %
     if s[-1] < 1e-6 * s[0]:  # near-singular: name the parameters of the weakest direction
         weak.update(k for k, c in zip(fs.names, np.abs(vt[-1])) if c > 0.3)
