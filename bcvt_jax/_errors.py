@@ -45,6 +45,10 @@ _SOLVER_HINT = ("raise max_steps (reverse_steps under jax.grad), loosen rtol/ato
                 "the parameters (a very stiff kappa_sprag or tiny w_reg)")
 
 
+class FitWarning(UserWarning):
+    """A fit that ran, whose error estimate the user should take with care."""
+
+
 class RESULTS(eqx.Enumeration):
     """Outcome of a solve, an orbit search or an optimisation."""
 

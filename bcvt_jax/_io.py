@@ -7,12 +7,21 @@ import io
 import os
 import tempfile
 import threading
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ._errors import ParameterError
+
+
+def load_numbers(stream, **kw) -> np.ndarray:
+    """``np.loadtxt(stream, ndmin=2, **kw)`` without its warning about an empty
+    input (callers check the shape and say what is wrong in their own words)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return np.loadtxt(stream, ndmin=2, **kw)
 
 
 def read_csv_columns(path, required: Sequence[str]) -> dict[str, np.ndarray]:
@@ -47,7 +56,7 @@ def read_csv_columns(path, required: Sequence[str]) -> dict[str, np.ndarray]:
                 f"{len(header)}"
             )
     try:
-        data = np.loadtxt(io.StringIO("\n".join(lines[1:])), delimiter=",", ndmin=2)
+        data = load_numbers(io.StringIO("\n".join(lines[1:])), delimiter=",")
     except ValueError as e:
         raise ParameterError(f"{path.name}: not a numeric table ({e})") from None
     if not np.all(np.isfinite(data)):

@@ -84,6 +84,8 @@ def test_outputs_that_would_clash_are_refused_before_anything_is_written(tmp_pat
         (["simulate", "--rpm", "300", "--units", "100000"], "n_units' must be 1 .. 32"),
         (["simulate", "--rpm", "100:1100:1", "--torque", "0:20:0.1"], "at most 100000"),
         (["fit", "data/logs/processed/cycles_300rpm_2.5Nm.csv", "--points", "0"], "--points"),
+        (["synth", "--rpm", "300", "--rate", "1e9"], "samples; at most 2e+07"),
+        (["synth", "--rpm", "300", "--cycles", "1000000"], "--cycles must be 1 .. 10000"),
     ],
 )
 def test_sizes_and_values_are_checked_before_any_work(tmp_path, capsys, args, words):

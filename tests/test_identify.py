@@ -1,6 +1,7 @@
 """Identification: fresh synthetic logs with known parameters, fitted from the seed."""
 
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
@@ -133,3 +134,53 @@ def test_brake_torque_within_gauge_noise_of_zero_is_an_unloaded_run(logs):
     data = prepare_logs([dataclasses.replace(logs[0], brake_torque=0.08), logs[-1]])
     assert float(data.brake_torque[0]) == 0.0
     assert float(data.brake_torque[1]) == pytest.approx(logs[-1].brake_torque)
+
+
+def _summary(logs, jac, r):
+    """The fit's summary (standard errors, warnings) for given residuals and Jacobian."""
+    from bcvt_jax._optimise.freeparams import free_set
+    from bcvt_jax._optimise.identify import _Problem, _summarise, prepare_logs
+
+    fs = free_set(FREE[:3], SEED, None)
+    pb = _Problem(fs=fs, start=SEED, data=prepare_logs(logs, n_points=POINTS))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        s = _summarise(fs, SEED, pb, fs.to_y(SEED), 0.5 * float(r @ r), 3, jac, r, (), None)
+    assert [str(w.message) for w in caught if w.category is bcvt.FitWarning] == list(s.warnings)
+    return s
+
+
+def test_too_few_logs_withhold_the_standard_errors(logs):
+    """Residuals within a log are correlated: one log (or fewer logs than fitted
+    directions) cannot give an error estimate, so none is printed."""
+    rng = np.random.default_rng(0)
+    for n_logs in (1, 3):
+        m = (3 * POINTS + 1) * n_logs
+        s = _summary(logs[:n_logs], rng.normal(size=(m, 3)), rng.normal(size=m))
+        assert all(np.isnan(e) for e in s.stderr.values()) and np.isnan(s.correlation).all()
+        assert len(s.warnings) == 1 and f"{n_logs} log" in s.warnings[0]
+        assert "withheld" in s.warnings[0]
+    m = (3 * POINTS + 1) * 6
+    s = _summary(logs, rng.normal(size=(m, 3)), rng.normal(size=m))
+    assert s.warnings == () and all(np.isfinite(e) for e in s.stderr.values())
+
+
+def test_strong_correlations_are_warned(logs):
+    rng = np.random.default_rng(1)
+    m = (3 * POINTS + 1) * 6
+    jac = rng.normal(size=(m, 3))
+    jac[:, 1] = jac[:, 0] + 1e-3 * rng.normal(size=m)  # two columns nearly alike
+    s = _summary(logs, jac, rng.normal(size=m))
+    assert any("bearing_tau0 and bearing_tau_sat are correlated" in w for w in s.warnings)
+
+
+def test_a_fit_on_its_bounds_is_refused():
+    from bcvt_jax._optimise.freeparams import free_set
+    from bcvt_jax._optimise.identify import _refuse_bounds
+
+    fs = free_set(FREE[:3], SEED, None)
+    y = np.asarray(fs.to_y(SEED))
+    _refuse_bounds(fs, SEED, y)  # at the start: fine
+    with pytest.raises(bcvt.FitError, match=r"ran to its bounds: bearing_tau_sat = .*\(bounds "
+                                            r".*check the rig calibration"):
+        _refuse_bounds(fs, SEED, y + np.array([0.0, 8.0, 0.0]))

@@ -268,16 +268,36 @@ def test_missing_crank_index_pulse_warned(data_lines, data_rig, tmp_path):
     assert log.n_cycles == 3
 
 
-def test_irregular_crank_index_warned(data_lines, data_rig, tmp_path):
+def test_a_counter_step_off_the_turn_count_is_rejected(data_lines, data_rig, tmp_path):
+    """A spurious count half way round is not taken for an index pulse: the crank
+    angle stays zeroed where the counter agrees with the encoder's turns."""
     lines, h = data_lines
+    clean, _ = _read(DATA_RAW, data_rig)
     cells = _cells(lines[h:])
     c, steps = _counter_steps(cells)
     mid = (steps[0] + steps[1]) // 2
-    for i in range(mid, len(cells)):  # a spurious count half way round
+    for i in range(mid, len(cells)):
         cells[i][9] = str(c[i] + 1)
     log, msgs = _read(_write(tmp_path, lines[:h], _join(cells)), data_rig)
-    assert any("2 irregular crank index pulses" in m for m in msgs)
+    assert any("1 crank index counter steps away from the crank position" in m for m in msgs)
     assert log.n_cycles == 3
+    np.testing.assert_allclose(log.theta2, clean.theta2, atol=1e-12)
+
+
+def test_index_counter_spikes_are_rejected_and_counted(data_lines, data_rig, tmp_path):
+    """A one-sample spike on the counter before the first pulse used to zero the
+    crank there (141 degrees off, a cycle lost)."""
+    lines, h = data_lines
+    clean, _ = _read(DATA_RAW, data_rig)
+    cells = _cells(lines[h:])
+    c, steps = _counter_steps(cells)
+    for i in (steps[0] // 2, (steps[0] + steps[1]) // 2):
+        cells[i][9] = str(c[i] + 1)
+    cells[steps[1] + 100][9] = "9999"
+    log, msgs = _read(_write(tmp_path, lines[:h], _join(cells)), data_rig)
+    assert any("3 spikes on the crank index counter (column 10) rejected" in m for m in msgs)
+    assert log.n_cycles == 3
+    np.testing.assert_allclose(log.theta2, clean.theta2, atol=1e-12)
 
 
 def test_no_crank_index_refused(data_lines, data_rig, tmp_path):
@@ -364,14 +384,25 @@ def test_time_not_increasing_and_empty_refused(data_lines, data_rig, tmp_path):
         _read(_write(tmp_path, lines[:h], lines[h:h + 8000]), data_rig)  # 0.98 turn
 
 
+def _processed(tmp_path, name, header, rows):
+    path = tmp_path / name
+    path.write_text("\n".join([header, *rows]) + "\n")
+    return path
+
+
+def _read_warned(path):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RigLogWarning)
+        log = read_log(path)
+    return log, [str(w.message) for w in caught if issubclass(w.category, RigLogWarning)]
+
+
 def test_processed_log_faults(tmp_path):
-    src = sorted((LOGS / "processed").glob("cycles_*.csv"))[0].read_text().splitlines()
+    src = (LOGS / "processed" / "cycles_300rpm_2.5Nm.csv").read_text().splitlines()
+    head, rows = src[0], src[1:]
     bad = tmp_path / "p.csv"
     bad.write_text("\n".join([src[0].replace("theta4", "th4")] + src[1:]) + "\n")
     with pytest.raises(LogFormatError, match="lacks column.*theta4"):
-        read_log(bad)
-    bad.write_text("\n".join(src[:-7]) + "\n")
-    with pytest.raises(LogFormatError, match="not whole cycles of 500 rows"):
         read_log(bad)
     bad.write_text(src[0] + "\n")
     with pytest.raises(LogFormatError, match="header but no data rows"):
@@ -382,6 +413,78 @@ def test_processed_log_faults(tmp_path):
     bad.write_text("\n".join(src[:10] + [src[10].replace(",", ",x", 1)]) + "\n")
     with pytest.raises(LogFormatError, match="line 11: 'x.*' is not a number"):
         read_log(bad)
+    bad.write_bytes("\n".join(src[:10]).encode() + b"\n# r\xe9glage\n")
+    with pytest.raises(LogFormatError, match="not UTF-8"):
+        read_log(bad)
+    table = np.loadtxt(LOGS / "processed" / "cycles_300rpm_2.5Nm.csv", delimiter=",",
+                       skiprows=1)
+
+    def variant(name, change):
+        t = table.copy()
+        change(t)
+        path = tmp_path / name
+        np.savetxt(path, t, delimiter=",", header=head, comments="", fmt="%.10g")
+        return path
+
+    def radians(t):
+        t[:, 1:4] = np.deg2rad(t[:, 1:4])
+
+    def constant(t):
+        t[:, 1:] = t[0, 1:]
+
+    def still_housing(t):
+        t[:, 2] = 120.0
+
+    def nan_torque(t):
+        t[:, 5] = np.nan
+
+    for name, change, words in [
+        ("radians.csv", radians, "3.00 turns in radians: the processed log holds degrees"),
+        ("constant.csv", constant, "theta2 is constant"),
+        ("still.csv", still_housing, "theta4 is constant"),
+        ("nan.csv", nan_torque, "column 'output_torque' holds no numbers"),
+    ]:
+        with pytest.raises(LogFormatError, match=words):
+            read_log(variant(name, change))
+    with pytest.raises(LogFormatError, match="spans 71.28 degrees: no whole crank cycle"):
+        read_log(_processed(tmp_path, "fifth.csv", head, rows[:100]))  # a fifth of a turn
+
+
+def test_processed_log_of_any_sampling_is_read_as_whole_cycles(tmp_path):
+    """The contract is "any number of whole crank cycles": a closing sample, other
+    sampling rates and partial cycles at either end are read; their whole cycles
+    give the same operating point and speed ratio as the log itself."""
+    path = LOGS / "processed" / "cycles_300rpm_2.5Nm.csv"
+    src = path.read_text().splitlines()
+    head, rows = src[0], src[1:]
+    log = read_log(path)
+    assert (log.n_cycles, log.points_per_rev) == (3, 500)
+    # the closing sample: the first instant of the next cycle, 1501 rows
+    last, prev = (np.array(r.split(","), float) for r in (rows[-1], rows[-2]))
+    closing = last + (last - prev)
+    closing[1] = 360.0 * round(closing[1] / 360.0)
+    closed, msgs = _read_warned(_processed(tmp_path, "closed.csv", head,
+                                           [*rows, ",".join(f"{x:.10g}" for x in closing)]))
+    assert msgs == [] and (closed.n_cycles, closed.points_per_rev) == (3, 500)
+    np.testing.assert_array_equal(closed.theta_out, log.theta_out)
+    for name, part, n_cycles, k, warned in [
+        ("every3.csv", rows[::3], 3, 500, None),  # 166.7 rows a cycle: resampled
+        ("every2.csv", rows[::2], 3, 250, None),  # 250 rows a cycle: kept
+        ("tail.csv", rows[:1400], 2, 500, "partial last cycle (0.80 turn recorded)"),
+        ("head.csv", rows[100:], 2, 500, "partial first cycle (0.80 turn recorded)"),
+    ]:
+        got, msgs = _read_warned(_processed(tmp_path, name, head, part))
+        assert (got.n_cycles, got.points_per_rev) == (n_cycles, k), name
+        assert [warned in m for m in msgs] == ([True] if warned else []), (name, msgs)
+        assert got.rpm == pytest.approx(log.rpm, rel=1e-6), name
+        assert got.brake_torque == pytest.approx(log.brake_torque, abs=5e-3), name
+        assert got.speed_ratio == pytest.approx(log.speed_ratio, rel=2e-3), name
+    # the cycle column is not trusted for the layout
+    cycles = np.loadtxt(path, delimiter=",", skiprows=1)
+    cycles[:, 9] = 1e15
+    odd = tmp_path / "cycle.csv"
+    np.savetxt(odd, cycles, delimiter=",", header=head, comments="", fmt="%.10g")
+    assert read_log(odd).n_cycles == 3
 
 
 def test_cli_process_messages(data_lines, tmp_path, capsys, monkeypatch):

@@ -92,4 +92,4 @@ def test_cli_synth_writes_raw_and_processed(tmp_path, capsys, monkeypatch):
     assert log.rpm == pytest.approx(250.0, rel=0.01)
     assert log.brake_torque == pytest.approx(5.0, rel=0.01)
     assert cli.main(["synth", "--rpm", "300", "--cycles", "0"]) == 2
-    assert capsys.readouterr().err.strip() == "bcvt: error: --cycles must be at least 1"
+    assert capsys.readouterr().err.strip() == "bcvt: error: --cycles must be 1 .. 10000, got 0"

@@ -12,6 +12,7 @@ import argparse
 import importlib
 import os
 import sys
+import warnings
 
 SUBCOMMANDS = ("kinematics", "pseudostatic", "simulate", "process", "synth", "fit", "design",
                "sweep")
@@ -43,7 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         plan_outputs(args)
         _enable_compilation_cache(args, command_line=argv is None)
-        with outputs_together():
+        with outputs_together(), warnings.catch_warnings():
+            warnings.showwarning = _one_line(warnings.showwarning)
             args.run(args)
     except BcvtError as e:
         print(f"bcvt: error: {e}", file=sys.stderr)
@@ -59,6 +61,18 @@ def main(argv: list[str] | None = None) -> int:
         print("bcvt: interrupted", file=sys.stderr)
         return 130
     return 0
+
+
+def _one_line(default):
+    """``warnings.showwarning`` that prints the package's own warnings (faults in a
+    log worked around, limits of a fit's error estimate) as one line each."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, UserWarning) and f"{os.sep}bcvt_jax{os.sep}" in filename:
+            print(f"bcvt: warning: {message}", file=sys.stderr)
+        else:
+            default(message, category, filename, lineno, file, line)
+
+    return show
 
 
 # --- persistent compilation cache -----------------------------------------------------

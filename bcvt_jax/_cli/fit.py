@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from . import _common
@@ -55,13 +53,10 @@ def run(args) -> None:
     _common.require(args.starts >= 1, "--starts must be at least 1")
     _common.require(2 <= args.points <= 10_000, f"--points must be 2 .. 10000, got {args.points}")
     _common.require(args.max_steps >= 1, "--max-steps must be at least 1")
-    logs = [read_log(path, rig=rig, params=start) for path in args.logs]
-    for log in logs:
-        for w in log.warnings:
-            print(f"warning: {Path(log.source).name}: {w}")
+    logs = [read_log(path, rig=rig, params=start) for path in args.logs]  # warns of faults
     free = [n for n in args.free.split(",") if n.strip()]
-    print(f"fit: {len(free)} free parameters ({', '.join(free)}) on {len(logs)} logs "
-          f"({args.window} window)")
+    print(f"fit: {len(free)} free parameter{'s' * (len(free) != 1)} ({', '.join(free)}) on "
+          f"{len(logs)} log{'s' * (len(logs) != 1)} ({args.window} window)")
     result = fit(logs, start, free=free, window=args.window, n_points=args.points,
                  n_starts=args.starts, max_steps=args.max_steps)
     fit_table = {
@@ -74,8 +69,10 @@ def run(args) -> None:
                 **({"rig": tables["rig"]} if "rig" in tables else {}))
     print(f"{'parameter':>16} {'start':>12} {'fitted':>12} {'std error':>12}")
     for name in result.free:
+        err = result.stderr[name]
         print(f"{name:>16} {float(getattr(start, name)):12.5g} "
-              f"{float(getattr(result.params, name)):12.5g} {result.stderr[name]:12.3g}")
+              f"{float(getattr(result.params, name)):12.5g} "
+              f"{'withheld' if np.isnan(err) else f'{err:.3g}':>12}")
     print(f"residual norm {result.residual_norm:.4g} after {result.steps} iterations")
     corr = np.array2string(result.correlation, precision=2, suppress_small=True)
     print(f"correlation ({', '.join(result.free)}):\n{corr}")

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
-import warnings
 
-from .. import RigLogWarning, load_rig, read_log, write_processed
+from .. import load_rig, read_log, write_processed
 from ._common import add_output_options, add_params_option, figure_path, require, save_figure
 
 
@@ -37,19 +35,15 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    require(args.points_per_rev >= 8, "--points-per-rev must be at least 8")
+    require(8 <= args.points_per_rev <= 100_000, "--points-per-rev must be 8 .. 100000")
     require(args.savgol_window >= 5 and args.savgol_window % 2 == 1,
             "--savgol-window must be an odd number of at least 5")
     require(args.lowpass >= 0, "--lowpass must be 0 (off) or positive")
     params, rig = load_rig(args.params)
     print(f"reading {args.log} ...", flush=True)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RigLogWarning)
-        log = read_log(args.log, rig=rig, params=params, points_per_rev=args.points_per_rev,
-                       lowpass=args.lowpass or None, savgol_window=args.savgol_window,
-                       rpm=args.rpm, brake_torque=args.brake_torque)
-    for w in caught:
-        print(f"bcvt: warning: {w.message}", file=sys.stderr)
+    log = read_log(args.log, rig=rig, params=params, points_per_rev=args.points_per_rev,
+                   lowpass=args.lowpass or None, savgol_window=args.savgol_window,
+                   rpm=args.rpm, brake_torque=args.brake_torque)  # warns of faults worked around
     print(f"{log.n_cycles} whole crank cycles, {log.points_per_rev} points each; "
           f"{log.rpm:.2f} rpm, brake torque {log.brake_torque:.3f} N m, "
           f"speed ratio {log.speed_ratio:.4f}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import math
 from pathlib import Path
 
 from .. import (
@@ -54,11 +55,19 @@ def add_parser(subparsers) -> None:
     p.set_defaults(run=run)
 
 
+#: Most DAQ samples one synthetic log may hold (about 1.5 GB of text).
+MAX_SAMPLES = 20_000_000
+
+
 def run(args: argparse.Namespace) -> None:
-    require(args.cycles >= 1, "--cycles must be at least 1")
-    require(args.rate > 0, "--rate must be positive")
+    require(1 <= args.cycles <= 10_000, f"--cycles must be 1 .. 10000, got {args.cycles}")
+    require(math.isfinite(args.rate) and args.rate > 0, "--rate must be a positive number")
     require(args.glitches >= 0, "--glitches must not be negative")
     require(all(r > 0 for r in args.rpm), "--rpm values must be positive")
+    samples = args.rate * args.cycles * 60.0 / min(args.rpm)
+    require(samples <= MAX_SAMPLES,
+            f"--rate {args.rate:g} Hz over {args.cycles} cycles at {min(args.rpm):g} rpm makes "
+            f"{samples:.3g} samples; at most {MAX_SAMPLES:.0e} (lower --rate or --cycles)")
     params, rig = load_rig(args.params)
     torques = [float(params.brake_torque)] if args.torque is None else list(args.torque)
     require(all(t >= 0 for t in torques), "--torque values must not be negative")

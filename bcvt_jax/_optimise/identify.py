@@ -24,6 +24,7 @@ as parameters the logs cannot determine.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Sequence
 
 import equinox as eqx
@@ -31,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import RESULTS, FitError, failed
+from .._errors import RESULTS, FitError, FitWarning, failed
 from .._model.dynamics import rest_state
 from .._model.params import Params
 from .._rig.signal import cycle_speed
@@ -213,6 +214,9 @@ class FitResult(eqx.Module):
             error over 50 % or a near-singular Jacobian).
         model: the model's channels at the optimum (see :func:`model_channels`).
         result: :class:`~bcvt_jax.RESULTS` of the least-squares solve.
+        warnings: what limits the error estimate, one line each (also issued
+            as :class:`~bcvt_jax.FitWarning`): too few logs (then ``stderr``
+            and ``correlation`` are NaN: withheld), strong correlations.
     """
 
     params: Params
@@ -224,6 +228,7 @@ class FitResult(eqx.Module):
     unidentifiable: tuple
     model: tuple
     result: RESULTS
+    warnings: tuple = ()
 
 
 def fit(
@@ -265,10 +270,35 @@ def fit(
         raise FitError(f"the fit diverged (misfit {loss:.3g}, start {loss0:.3g}); try other "
                        "start values (--params), fewer free parameters, or more logs")
     y, jac, r, channels = res.y, res.jacobian, res.residuals, res.aux
-    if not all(_solved(channels)):
+    if not all(_solved(channels)) or not np.all(np.isfinite(jac)):
         raise FitError(f"the fit diverged (the model fails at {', '.join(data.names)} there); "
                        "try other start values (--params) or fewer free parameters")
-    return _summarise(fs, start, pb, y, loss, int(res.steps), jac, r, channels, res.result)
+    _refuse_bounds(fs, start, y)
+    try:
+        return _summarise(fs, start, pb, y, loss, int(res.steps), jac, r, channels, res.result)
+    except np.linalg.LinAlgError:
+        raise FitError("the fit diverged (its error estimate cannot be computed); try other "
+                       "start values (--params) or fewer free parameters") from None
+
+
+#: A fitted value this close to a bound (fraction of the log-range of its bounds) is on it.
+AT_BOUND = 0.01
+
+
+def _refuse_bounds(fs: FreeSet, start: Params, y) -> None:
+    """A fit that drives parameters onto their bounds has not found the logs'
+    values: the logs and the model disagree beyond what they can explain."""
+    u = np.exp(-np.logaddexp(0.0, -np.asarray(y, float)))  # sigmoid, no overflow
+    at = [i for i, ui in enumerate(u) if ui < AT_BOUND or ui > 1 - AT_BOUND]
+    if not at:
+        return
+    found = fs.to_params(start, y)
+    names = ", ".join(f"{fs.names[i]} = {float(getattr(found, fs.names[i])):.4g} "
+                      f"(bounds {fs.lo[i]:.4g} .. {fs.hi[i]:.4g})" for i in at)
+    raise FitError(f"the fit ran to its bounds: {names}; the logs and the model disagree "
+                   "beyond what the free parameters can explain: check the rig calibration "
+                   "([rig] table of --params), the logs' units (degrees, seconds, N, N m) and "
+                   "that they are of this transmission, or widen the bounds")
 
 
 def _log_of_residual(data: LogData) -> np.ndarray:
@@ -331,9 +361,24 @@ def _summarise(fs: FreeSet, start: Params, pb: _Problem, y, loss: float, steps: 
     weak = {k for k, e in zip(fs.names, d) if e > 0.5}  # relative standard error > 50 %
     if s[-1] < 1e-6 * s[0]:  # near-singular: name the parameters of the weakest direction
         weak.update(k for k, c in zip(fs.names, np.abs(vt[-1])) if c > 0.3)
+    notes = []
+    n_logs, n_dir = len(pb.data.rpm), int(keep.sum())
+    if n_logs <= n_dir:  # the jackknife needs more independent logs than directions
+        notes.append(f"{n_logs} log{'s' if n_logs > 1 else ''} for {n_dir} fitted "
+                     f"parameter{'s' if n_dir > 1 else ''}: the residuals within a log are "
+                     "correlated, so no standard error can be estimated; they are withheld "
+                     f"(fit at least {n_dir + 1} logs at different operating points)")
+        stderr = np.where(np.isfinite(stderr), np.nan, stderr)
+        corr = np.full_like(corr, np.nan)
+    for i, j in zip(*np.triu_indices(len(fs.names), 1)):
+        if abs(corr[i, j]) > 0.95:
+            notes.append(f"{fs.names[i]} and {fs.names[j]} are correlated ({corr[i, j]:+.2f}): "
+                         "the logs determine mainly a combination of them")
+    for note in notes:
+        warnings.warn(note, FitWarning, stacklevel=3)
     return FitResult(
         params=p, free=fs.names, stderr={k: float(e) for k, e in zip(fs.names, stderr)},
         correlation=corr, residual_norm=float(np.sqrt(2 * loss)), steps=steps,
         unidentifiable=tuple(k for k in fs.names if k in weak),
-        model=tuple(np.asarray(a) for a in channels), result=result,
+        model=tuple(np.asarray(a) for a in channels), result=result, warnings=tuple(notes),
     )

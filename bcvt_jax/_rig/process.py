@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import LogFormatError
-from .._io import atomic_write
+from .._io import atomic_write, load_numbers
 from .._model.params import Params
-from .read import RawTraces, RigCalibration, decode_raw, read_raw
+from .read import RawTraces, RigCalibration, _warn, decode_raw, read_raw
 from .signal import fft_lowpass, savgol_derivative
 
 PROCESSED_COLUMNS = ("t", "theta2", "theta4", "theta_out", "link_force", "output_torque")
@@ -202,63 +202,148 @@ def _bad_processed_line(lines: list[str], width: int) -> str:
     return "unreadable processed log"
 
 
-def _read_processed(path: Path, *, savgol_window: int, savgol_order: int, rpm,
-                    brake_torque) -> ProcessedLog:
+#: Most rows a processed log may hold (about 0.5 GB of numbers).
+MAX_ROWS = 5_000_000
+
+
+def _read_processed(path: Path, *, points_per_rev: int, savgol_window: int, savgol_order: int,
+                    rpm, brake_torque) -> ProcessedLog:
     name = path.name
-    text = path.read_text(errors="replace")
-    lines = text.splitlines()
+    if path.stat().st_size > 200 * MAX_ROWS:
+        raise LogFormatError(f"{name}: {path.stat().st_size / 1e9:.1f} GB is more than a "
+                             f"processed log holds (at most {MAX_ROWS} rows)")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise LogFormatError(f"{name}: not UTF-8 text (byte {e.start}); save it as UTF-8 "
+                             "CSV") from None
+    lines = [ln for ln in text.splitlines() if ln.strip()]
     header = [h.strip() for h in lines[0].split(",")]
     missing = [c for c in PROCESSED_COLUMNS if c not in header]
     if missing:
         raise LogFormatError(f"{name}: processed log lacks column(s) {', '.join(missing)} "
                              f"(header must start {','.join(PROCESSED_COLUMNS)})")
-    if not any(ln.strip() for ln in lines[1:]):
+    if len(lines) < 2:
         raise LogFormatError(f"{name}: processed log has a header but no data rows")
+    if len(lines) > MAX_ROWS + 1:
+        raise LogFormatError(f"{name}: {len(lines) - 1} rows; a processed log holds at most "
+                             f"{MAX_ROWS}")
     try:
-        data = np.loadtxt(io.StringIO("\n".join(lines[1:])), delimiter=",", ndmin=2)
+        data = load_numbers(io.StringIO("\n".join(lines[1:])), delimiter=",")
     except ValueError:
         raise LogFormatError(f"{name}: {_bad_processed_line(lines, len(header))}") from None
     if data.shape[1] != len(header):
         raise LogFormatError(f"{name}: rows have {data.shape[1]} values, header names "
                              f"{len(header)} columns")
-    if not np.all(np.isfinite(data)):
-        row = int(np.flatnonzero(~np.all(np.isfinite(data), axis=1))[0]) + 2
-        raise LogFormatError(f"{name}: NaN or infinite value in line {row}")
-    col = {h: data[:, i] for i, h in enumerate(header)}
-    theta2 = np.deg2rad(col["theta2"])
-    if "cycle" in col:
-        counts = np.bincount(np.rint(col["cycle"] - col["cycle"].min()).astype(int))
-    else:
-        k = np.floor(theta2 / (2 * np.pi) + 1e-9)
-        counts = np.bincount((k - k.min()).astype(int))
-    n = int(counts[0])
-    if np.any(counts != n) or len(data) % n:
-        raise LogFormatError(f"{name}: processed log is not whole cycles of {n} rows each")
+    col = {h: data[:, i] for i, h in enumerate(header) if h != "cycle"}
+    for h, v in col.items():
+        if not np.isfinite(v).any():
+            raise LogFormatError(f"{name}: column {h!r} holds no numbers (all NaN)")
+        if not np.isfinite(v).all():
+            row = int(np.flatnonzero(~np.isfinite(v))[0]) + 2
+            raise LogFormatError(f"{name}: NaN or infinite {h} in line {row}")
+    messages: list[str] = []
+    col = _whole_cycles(col, name, points_per_rev, messages)
+    n = col.pop("points_per_rev")
+    for h in ("theta4", "link_force", "output_torque"):
+        if np.ptp(col[h]) == 0:
+            if h == "theta4":
+                raise LogFormatError(f"{name}: theta4 is constant: the sprag-housing encoder "
+                                     "recorded nothing")
+            _warn(messages, f"{name}: {h} is constant ({col[h][0]:g}): is the sensor "
+                            "connected?")
     t = col["t"]
-    if np.any(np.diff(t) <= 0):
-        raise LogFormatError(f"{name}: time column does not increase")
     dt = savgol_derivative(t, savgol_window, savgol_order)
     angles = {k: np.deg2rad(col[k]) for k in ("theta2", "theta4", "theta_out")}
     speeds = {}
     for ang, om in (("theta2", "omega2"), ("theta4", "omega4"), ("theta_out", "omega_out")):
         speeds[om] = col[om] if om in col else (
             savgol_derivative(angles[ang], savgol_window, savgol_order) / dt)
-    if rpm is None:  # rows span n_cycles turns less one instant
-        rpm = 60.0 * (len(t) - 1) / n / (t[-1] - t[0])
+    if rpm is None:
+        rpm = col["rpm"]
     if brake_torque is None:
         brake_torque = brake_torque_of(col["output_torque"], speeds["omega_out"], name)
     return ProcessedLog(
         t=t, **angles, link_force=col["link_force"], output_torque=col["output_torque"],
         **speeds, rpm=float(rpm), brake_torque=float(brake_torque), points_per_rev=n,
-        source=name,
+        warnings=tuple(messages), source=name,
     )
 
 
+def _whole_cycles(col: dict, name: str, points_per_rev: int, messages: list[str]) -> dict:
+    """The whole crank cycles of a processed log's columns (degrees), each on
+    instants evenly spaced in time, its end not repeated. Rows already laid out so
+    are kept as they are; any other sampling is resampled to ``points_per_rev``
+    instants per cycle. A closing sample at the end of the last cycle is
+    accepted; partial cycles at either end are left out with a warning. Adds
+    ``points_per_rev`` and ``rpm`` (mean crank speed over the cycles)."""
+    t, deg = col["t"], col["theta2"]
+    if np.any(np.diff(t) <= 0):
+        row = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 3
+        raise LogFormatError(f"{name}: time does not increase at line {row}")
+    span = deg[-1] - deg[0]
+    if np.ptp(deg) == 0:
+        raise LogFormatError(f"{name}: theta2 is constant: the crank encoder recorded nothing")
+    if np.any(np.diff(deg) <= 0) or span < 360.0 * (1 - 1e-6):
+        rpm_if_radians = 60.0 * span / (2 * np.pi) / (t[-1] - t[0])
+        if 0 < span < 360.0 and span >= 2 * np.pi * 0.99 and 5 < rpm_if_radians < 5000:
+            raise LogFormatError(
+                f"{name}: theta2 spans {span:.3g}, less than one turn in degrees but "
+                f"{span / (2 * np.pi):.2f} turns in radians: the processed log holds "
+                "degrees (multiply the angles by 180/pi)")
+        if np.any(np.diff(deg) <= 0):
+            row = int(np.flatnonzero(np.diff(deg) <= 0)[0]) + 3
+            raise LogFormatError(f"{name}: the crank angle theta2 does not increase at line "
+                                 f"{row} (it must be unwrapped, in degrees)")
+        raise LogFormatError(f"{name}: theta2 spans {span:.4g} degrees: no whole crank cycle "
+                             "(record at least one crank turn)")
+    step = float(np.median(np.diff(deg)))
+    tol = min(1e-3 * step, 1e-4) / 360.0  # turns; printed angles are rounded
+    first = int(np.ceil(deg[0] / 360.0 - tol))
+    # a cycle is whole if its samples reach to within a step of its end
+    last = int(np.floor((deg[-1] + 1.5 * step) / 360.0 + tol))
+    if last - first < 1:
+        raise LogFormatError(f"{name}: no whole crank cycle between theta2 = {deg[0]:.5g} "
+                             f"and {deg[-1]:.5g} degrees (cycles start at multiples of 360)")
+    turn = deg / 360.0
+    lead = first - turn[0]
+    trail = turn[-1] - last
+    if lead > tol:
+        _warn(messages, f"{name}: the partial first cycle ({lead:.2f} turn recorded) is left out")
+    if trail > tol + 1.5 * step / 360:
+        _warn(messages, f"{name}: the partial last cycle ({trail:.2f} turn recorded) is left out")
+    inside = (turn >= first - tol) & (turn < last - tol)
+    k = np.floor(turn[inside] - first + tol).astype(int)
+    counts = np.bincount(k, minlength=last - first)
+    heads = np.flatnonzero(np.diff(np.concatenate([[-1], k])))
+    n = int(counts[0])
+    on_grid = (np.all(counts == n) and n >= 8
+               and np.allclose(turn[inside][heads], first + np.arange(last - first), atol=tol,
+                               rtol=0))
+    bounds = 360.0 * np.arange(first, last + 1)
+    slope_end = (t[-1] - t[-2]) / (deg[-1] - deg[-2])
+    times = np.where(bounds <= deg[-1], np.interp(bounds, deg, t),
+                     t[-1] + (bounds - deg[-1]) * slope_end)
+    out = {"rpm": 60.0 * (last - first) / (times[-1] - times[0])}
+    if on_grid:
+        out.update({h: v[inside] for h, v in col.items()}, points_per_rev=n)
+        return out
+    j = np.arange(points_per_rev) / points_per_rev
+    ts = (times[:-1, None] + np.diff(times)[:, None] * j[None, :]).ravel()
+    out.update({h: np.interp(ts, t, v) for h, v in col.items()}, points_per_rev=points_per_rev)
+    out["t"] = ts
+    return out
+
+
 def is_processed(path: str | os.PathLike) -> bool:
-    """True if the file starts with the processed-log header."""
+    """True if the file is a CSV table (a processed log, its header perhaps wrong);
+    a raw DAQ export is tab- or space-separated."""
     with open(path, "rb") as f:
-        first = f.readline(4096).decode("latin-1").strip().replace(" ", "")
-    return first.startswith("t,theta2")
+        head = [ln for ln in (f.readline(4096) for _ in range(3)) if ln.strip()][:2]
+    first = head[0].decode("latin-1").strip().replace(" ", "") if head else ""
+    if first.startswith("t,theta2"):
+        return True
+    return len(head) == 2 and all(ln.count(b",") >= 5 and b"\t" not in ln for ln in head)
 
 
 def read_log(path: str | os.PathLike, *, rig: RigCalibration | None = None,
@@ -268,8 +353,10 @@ def read_log(path: str | os.PathLike, *, rig: RigCalibration | None = None,
     """Read a rig log, raw DAQ export or processed CSV, into a :class:`ProcessedLog`.
 
     ``rig`` (calibration) and ``params`` (linkage, for zeroing a housing that
-    never passes its index) apply to raw logs. ``points_per_rev`` and
-    ``lowpass`` apply to raw logs; a processed log keeps its own rows.
+    never passes its index) apply to raw logs, as does ``lowpass``. A processed
+    log keeps its rows if they are whole cycles on instants evenly spaced in
+    time; otherwise (any other sampling, a closing sample, partial cycles) its
+    whole cycles are resampled to ``points_per_rev`` instants each.
     Faults worked around are warned (:class:`RigLogWarning`) and listed in
     ``.warnings``; others raise :class:`~bcvt_jax.LogFormatError`.
     """
@@ -277,8 +364,8 @@ def read_log(path: str | os.PathLike, *, rig: RigCalibration | None = None,
     if not path.is_file():
         raise LogFormatError(f"rig log {str(path)!r} not found")
     if is_processed(path):
-        return _read_processed(path, savgol_window=savgol_window, savgol_order=savgol_order,
-                               rpm=rpm, brake_torque=brake_torque)
+        return _read_processed(path, points_per_rev=points_per_rev, savgol_window=savgol_window,
+                               savgol_order=savgol_order, rpm=rpm, brake_torque=brake_torque)
     data, messages = read_raw(path)
     tr = decode_raw(data, rig=rig, params=params, name=path.name)
     tr = dataclasses.replace(tr, warnings=messages + tr.warnings)

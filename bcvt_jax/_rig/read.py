@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from .._errors import LogFormatError, ParameterError
+from .._io import load_numbers
 from .._model.params import Params
 from .signal import savgol_derivative
 
@@ -193,7 +194,7 @@ def read_raw(path: str | os.PathLike) -> tuple[np.ndarray, tuple[str, ...]]:
     # numpy's C parser is the fastest reader here (about 0.7 s per 1e7 values on
     # one core); on any irregular row fall back to a row-by-row pass that names it.
     try:
-        data = np.loadtxt(io.BytesIO(body), ndmin=2)
+        data = load_numbers(io.BytesIO(body))
         if data.shape != (n_rows, N_COLUMNS):
             data = None
     except ValueError:
@@ -343,16 +344,30 @@ def _crank_angle(t, a, counter, rig, name, messages):
             f"{name}: crank encoder (column 2) shows no edges; is the crank turning "
             "and the channel connected?"
         )
+    counter, spikes = _despike(counter)
+    if len(spikes):
+        _warn(messages, f"{name}: {len(spikes)} spikes on the crank index counter (column 10) "
+                        f"rejected (first at t = {t[spikes[0]]:.6g} s)")
     steps = np.flatnonzero(np.diff(counter) != 0) + 1
     if len(steps) == 0:
         raise LogFormatError(
             f"{name}: crank index counter (column 10) never steps, so the crank angle "
             "cannot be zeroed; record at least one full crank turn with the counter connected"
         )
-    jumps = np.diff(counter)[steps - 1]
     per_rev = 2 * rig.cycles_per_rev
     edge_number = np.arange(1, len(edges) + 1)  # edge k is the k-th seen
     k_at_step = np.searchsorted(edges, steps, side="right")  # edges at or before each step
+    # a counter step is an index pulse only where it agrees with the encoder's turn
+    # count: at the crank position (edge number modulo a turn) most steps share
+    phase = k_at_step % per_rev
+    off = (phase - np.bincount(phase, minlength=per_rev).argmax()) % per_rev
+    agree = np.minimum(off, per_rev - off) <= 2
+    if not agree.all():
+        _warn(messages, f"{name}: {int((~agree).sum())} crank index counter steps away from "
+                        "the crank position of the others rejected (first at t = "
+                        f"{t[steps[~agree][0]]:.6g} s)")
+        steps, k_at_step = steps[agree], k_at_step[agree]
+    jumps = np.diff(counter)[steps - 1]
     between = np.diff(k_at_step)
     odd_jump = np.flatnonzero(jumps != 1)
     odd_rev = np.flatnonzero(between != per_rev * jumps[1:])
@@ -373,6 +388,26 @@ def _crank_angle(t, a, counter, rig, name, messages):
            + (edge_number - k_at_step[0] - 0.5) * (2 * np.pi / per_rev))
     # Whole turns are not observable: count them so that the first edge lies in [0, 2 pi).
     return edge_t, th2 - 2 * np.pi * np.floor(th2[0] / (2 * np.pi))
+
+
+#: Longest run of samples [-] a counter may hold a wrong value for and be taken as a spike.
+SPIKE_SAMPLES = 3
+
+
+def _despike(counter: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The counter with spikes removed (runs of at most :data:`SPIKE_SAMPLES`
+    samples after which it returns to the value before them), and where they began."""
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(counter)) + 1])
+    if len(starts) < 3:
+        return counter, np.array([], int)
+    ends = np.concatenate([starts[1:], [len(counter)]])
+    values = counter[starts]
+    spike = np.zeros(len(starts), bool)
+    spike[1:-1] = ((ends - starts)[1:-1] <= SPIKE_SAMPLES) & (values[:-2] == values[2:])
+    clean = counter.copy()
+    for j in np.flatnonzero(spike):
+        clean[starts[j]:ends[j]] = values[j - 1]
+    return clean, starts[spike]
 
 
 def _sprag_angle(t, counts, index, th2, p, rig, name, messages):
