@@ -1,5 +1,6 @@
 """The Rosenbrock solver on its own: order on a stiff linear problem with a
-closed-form solution, dense output, and the unrolled pivoted LU."""
+closed-form solution, dense output, the unrolled pivoted LU, and the step's
+block elimination over sprag units against a dense solve."""
 
 import diffrax as dfx
 import jax
@@ -7,7 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bcvt_jax._solve.rodas import Rodas4, lu_factor, lu_solve
+from bcvt_jax import Params
+from bcvt_jax._model.dynamics import make_drive, rest_state, vector_field
+from bcvt_jax._solve import linear
+from bcvt_jax._solve.linear import Arrowhead, Dense, lu_factor, lu_solve
+from bcvt_jax._solve.rodas import Rodas4
 
 # y' = A y + g(t): eigenvalues -1 and -1e4 (stiff), forced; exact solution known
 _A = jnp.array([[-1.0, 0.0], [1e4 - 1.0, -1e4]])
@@ -75,16 +80,64 @@ def test_unrolled_lu_solves_like_numpy(n):
 
 @pytest.mark.parametrize("n", [4, 6, 8, 10])
 def test_step_solve_is_the_same_on_both_sides_of_the_unroll_limit(n, monkeypatch):
-    """The step's linear solve (unrolled up to UNROLL_MAX states, LAPACK beyond)
+    """The dense step solve (unrolled up to UNROLL_MAX states, LAPACK beyond)
     gives the same answer either way, so the limit changes speed, not results."""
-    from bcvt_jax._solve import rodas
-
     rng = np.random.default_rng(n)
     a = jnp.asarray(rng.normal(size=(20, n, n)) + 3 * np.eye(n))
     b = jnp.asarray(rng.normal(size=(20, n)))
     got = {}
     for limit in (0, 100):  # LAPACK everywhere, unrolled everywhere
-        monkeypatch.setattr(rodas, "UNROLL_MAX", limit)
-        got[limit] = np.asarray(jax.vmap(lambda m, r: rodas.step_solver(m)(r))(a, b))
+        monkeypatch.setattr(linear, "UNROLL_MAX", limit)
+        got[limit] = np.asarray(jax.vmap(lambda m, r: Dense().solver(-m, 0.0)(r))(a, b))
     np.testing.assert_allclose(got[0], got[100], rtol=1e-11, atol=1e-12)
     np.testing.assert_allclose(got[0], np.linalg.solve(a, b[..., None])[..., 0], rtol=1e-10)
+
+
+@pytest.mark.parametrize("units, border", [(1, 2), (2, 2), (4, 2), (8, 3), (32, 2)])
+def test_block_jacobian_and_elimination_equal_a_dense_solve(units, border):
+    """Random arrowhead matrices M (2 x 2 unit blocks, coupled through the border),
+    well and badly scaled: the pieces read off ``y -> M y`` by the colored passes
+    solve ``(s I - M) x = b`` as numpy's pivoted LU does."""
+    rng = np.random.default_rng(units)
+    n = 2 * units + border
+    mask = np.zeros((n, n), bool)
+    for i in range(units):
+        idx = [i, units + i]
+        mask[np.ix_(idx, idx)] = True
+    mask[2 * units:, :] = mask[:, 2 * units:] = True
+    m = rng.normal(size=(20, n, n)) * mask - 4 * np.eye(n)
+    m[10:] *= np.logspace(-6, 6, n)[None, :]  # columns over twelve decades
+    b = rng.normal(size=(20, n))
+    s = 1e3
+    arrow = Arrowhead(units, border)
+
+    def solve(mat, rhs):
+        return arrow.solver(arrow.jacobian(lambda y: mat @ y, rhs), s)(rhs)
+
+    x = jax.vmap(solve)(jnp.asarray(m), jnp.asarray(b))
+    want = np.linalg.solve(s * np.eye(n) - m, b[..., None])[..., 0]
+    np.testing.assert_allclose(np.asarray(x), want, rtol=1e-10, atol=0)
+
+
+@pytest.mark.parametrize("units", [1, 3, 4])
+def test_the_model_jacobian_is_an_arrowhead(units):
+    """The block Jacobian reads only the pattern's entries: the model must have no
+    others (units couple only through the output shaft), at any state; there the
+    block step solve equals the dense one."""
+    p = Params(n_units=units, brake_torque=2.5)
+    drive = make_drive(350.0)
+    rng = np.random.default_rng(units)
+    f = lambda v: vector_field(0.37, v, (p, drive))  # noqa: E731
+    for _ in range(5):
+        y = rest_state(p, drive) + jnp.asarray(rng.normal(size=2 * units + 2))
+        jac = np.asarray(jax.jacfwd(f)(y))
+        outside = jac.copy()
+        for i in range(units):
+            outside[np.ix_([i, units + i], [i, units + i])] = 0.0
+        outside[2 * units:, :] = outside[:, 2 * units:] = 0.0
+        assert np.all(outside == 0.0)
+        r = jnp.asarray(rng.normal(size=jac.shape[0]))
+        arrow = Arrowhead(units)
+        got = arrow.solver(arrow.jacobian(f, y), 4e3)(r)
+        want = Dense().solver(Dense().jacobian(f, y), 4e3)(r)
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-12, atol=0)

@@ -30,7 +30,8 @@ from typing import ClassVar
 import diffrax as dfx
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg
+
+from .linear import Arrowhead, Dense
 
 # Hairer-Wanner RODAS coefficients (rodas.f, ROCOE with METH = 1).
 _GAMMA = 0.25
@@ -88,72 +89,19 @@ class RodasInterpolation(dfx.AbstractLocalInterpolation):
         return self._at(t1) - self._at(t0)
 
 
-#: Largest state for the unrolled LU (:func:`lu_factor`): faster there and it
-#: vectorises over a vmapped batch; beyond it (three or more sprag units) LAPACK's
-#: LU is faster per matrix and compiles in a fraction of the time (unrolled at 10
-#: states: 416 us against 289 us a factorisation, 26 s against 1.5 s to compile).
-UNROLL_MAX = 6
-
-
-def step_solver(a):
-    """A linear solve ``b -> a^-1 b`` for the step matrix ``a``."""
-    if a.shape[0] <= UNROLL_MAX:
-        lu = lu_factor(a)
-        return lambda rhs: lu_solve(lu, rhs)
-    lu = jax.scipy.linalg.lu_factor(a)
-    return lambda rhs: jax.scipy.linalg.lu_solve(lu, rhs)
-
-
 def _combine(coeffs, us):
     return sum(c * u for c, u in zip(coeffs, us))
-
-
-def lu_factor(a):
-    """LU factorisation with partial pivoting of a small (n, n) matrix, unrolled
-    into elementwise operations: row exchanges are selects, so a vmapped batch
-    of matrices vectorises (LAPACK's getrf loops over a batch one matrix at a
-    time, and was half of a step's cost). Returns (lu, swaps) for :func:`lu_solve`."""
-    n = a.shape[0]
-    m = [[a[i, j] for j in range(n)] for i in range(n)]
-    swaps = []
-    for k in range(n - 1):
-        for i in range(k + 1, n):  # bring the largest |m[i][k]| to row k
-            s = jnp.abs(m[i][k]) > jnp.abs(m[k][k])
-            swaps.append(s)
-            m[k], m[i] = ([jnp.where(s, b, a) for a, b in zip(m[k], m[i])],
-                          [jnp.where(s, a, b) for a, b in zip(m[k], m[i])])
-        inv = 1.0 / m[k][k]
-        for i in range(k + 1, n):
-            m[i][k] = m[i][k] * inv
-            for j in range(k + 1, n):
-                m[i][j] = m[i][j] - m[i][k] * m[k][j]
-    return m, swaps
-
-
-def lu_solve(factors, b):
-    """Solve ``a x = b`` from :func:`lu_factor`'s factors."""
-    m, swaps = factors
-    n = len(m)
-    b = [b[i] for i in range(n)]
-    s = iter(swaps)
-    for k in range(n - 1):
-        for i in range(k + 1, n):
-            sw = next(s)
-            b[k], b[i] = jnp.where(sw, b[i], b[k]), jnp.where(sw, b[k], b[i])
-    for i in range(n):  # forward: unit lower triangle
-        b[i] = b[i] - sum((m[i][j] * b[j] for j in range(i)), 0.0)
-    for i in reversed(range(n)):  # back: upper triangle
-        b[i] = (b[i] - sum((m[i][j] * b[j] for j in range(i + 1, n)), 0.0)) / m[i][i]
-    return jnp.stack(b)
 
 
 class Rodas4(dfx.AbstractAdaptiveSolver):
     """L-stable Rosenbrock method of order 4(3) (Hairer-Wanner RODAS) for an
     ``ODETerm`` whose state is a 1-D array. Exact Jacobians by forward-mode
-    autodiff; one LU factorisation per step."""
+    autodiff; one factorisation per step, in the structure ``linear`` of the
+    Jacobian (:mod:`.linear`: dense, or the model's arrowhead)."""
 
     term_structure: ClassVar = dfx.AbstractTerm
     interpolation_cls: ClassVar = RodasInterpolation
+    linear: Dense | Arrowhead = Dense()
 
     def order(self, terms):
         return 4
@@ -172,13 +120,12 @@ class Rodas4(dfx.AbstractAdaptiveSolver):
         # a vmapped lane that has finished is stepped with t1 = t0; its result is
         # discarded, but 1 / h would make its (zero) cotangents NaN in reverse mode
         h = jnp.where(t1 > t0, t1 - t0, 1.0)
-        n = y0.shape[0]
         f = lambda t, y: terms.vf(t, y, args)  # noqa: E731
         # f(t0, y0) and df/dt, then df/dy (state tangents only: the time-only
         # parts of f, such as the drive, are not differentiated n times)
         f0, f_t = jax.jvp(lambda t: f(t, y0), (t0,), (jnp.ones_like(t0),))
-        jac = jax.jacfwd(lambda y: f(t0, y))(y0)
-        solve = step_solver(jnp.eye(n, dtype=y0.dtype) / (h * _GAMMA) - jac)
+        jac = self.linear.jacobian(lambda y: f(t0, y), y0)
+        solve = self.linear.solver(jac, 1.0 / (h * _GAMMA))
 
         us = [solve(f0 + h * _D[0] * f_t)]
         for i in range(1, 5):

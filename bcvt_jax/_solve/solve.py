@@ -23,9 +23,9 @@ from .._model.dynamics import Drive, make_drive, split_state, torques, unit_phas
 from .._model.kinematics import fourbar
 from .._model.params import Params
 from .integrate import Config, integrate, integrate_forward
+from .linear import Arrowhead
 from .rodas import Rodas4
 
-_SOLVER = Rodas4()
 _TERM = dfx.ODETerm(vector_field)
 #: Options of the crank drive (see :class:`~bcvt_jax.Drive`), traced, not static.
 DRIVE_KEYS = ("ripple", "ripple_order", "phase")
@@ -40,7 +40,7 @@ class Options(eqx.Module):
         reverse_steps: accepted steps a solve under ``jax.grad`` can record
             (memory ``8 (2 n + 3)`` bytes each, see :mod:`.integrate`).
         warmup_cycles: crank cycles run from rest before the orbit is sought.
-        newton_steps: Newton iterations of the orbit search.
+        newton_steps: iterations of the orbit search (each one revolution).
         newton_tol: relative residual of the one-revolution map that stops Newton.
         accept_tol: largest relative residual accepted as an orbit.
     """
@@ -50,7 +50,7 @@ class Options(eqx.Module):
     max_steps: int = eqx.field(static=True, default=100_000)
     reverse_steps: int = eqx.field(static=True, default=20_000)
     warmup_cycles: int = eqx.field(static=True, default=12)
-    newton_steps: int = eqx.field(static=True, default=10)
+    newton_steps: int = eqx.field(static=True, default=20)
     newton_tol: float = eqx.field(static=True, default=1e-7)
     accept_tol: float = eqx.field(static=True, default=1e-4)
 
@@ -102,12 +102,18 @@ def period(drive: Drive):
     return 2 * jnp.pi / drive.w2
 
 
+def solver(p: Params) -> Rodas4:
+    """The step method for the model's state: Rodas4 with block elimination over
+    the sprag units (:class:`~bcvt_jax._solve.linear.Arrowhead`)."""
+    return Rodas4(linear=Arrowhead(p.n_units))
+
+
 def solve(p: Params, drive: Drive, y0, t1, ts, o: Options, forward_mode: bool = False):
     """Integrate from t = 0 (state ``y0``) to ``t1`` [s], saving at ``ts`` (an array,
     or a tuple of arrays for several save sets); returns ``(ys, result)``.
     Differentiable in reverse mode (discrete adjoint), or in forward mode with
     ``forward_mode``."""
-    cfg = Config(_TERM, _SOLVER, o.rtol, o.atol, o.max_steps, o.reverse_steps)
+    cfg = Config(_TERM, solver(p), o.rtol, o.atol, o.max_steps, o.reverse_steps)
     single = not isinstance(ts, tuple)
     run = integrate_forward if forward_mode else integrate
     ys, bad = run(cfg, (p, drive), y0, t1, (ts,) if single else ts, 1e-5 * period(drive))
