@@ -82,7 +82,10 @@ def test_reverse_mode_matches_forward_mode_and_central_differences():
     # reverse mode, which replays different steps, was 8 % off here
     np.testing.assert_allclose(g, fwd, rtol=1e-3)
     f = jax.jit(_loss)
-    h = 1e-4 * np.asarray(v0)
+    # steps per parameter: the loss curves strongly in k_spring (1 % steps are 36 %
+    # off), and depends so weakly on c_spring that the adaptive steps' noise
+    # swamps 0.01 % differences (0.6 % off); measured at these: 3e-5 and 1.2e-4
+    h = np.array([1e-4, 3e-3]) * np.asarray(v0)
     fd = np.array([(float(f(v0 + h[i] * e)) - float(f(v0 - h[i] * e))) / (2 * h[i])
                    for i, e in enumerate(jnp.eye(2))])
     np.testing.assert_allclose(g, fd, rtol=2e-3)

@@ -3,7 +3,7 @@
 The settled response at an operating point is a periodic orbit of the
 one-revolution map of the reduced state ``x = (th4k - ths, ws, wo)``
 (crank-cycle-aligned, :func:`~bcvt_jax._model.dynamics.to_state`). It is
-found by (quasi-)Newton shooting from a short run up from rest; the eigenvalues of
+found by Newton shooting from a short run up from rest; the eigenvalues of
 the map's Jacobian at the orbit (Floquet multipliers) say whether it is
 stable (largest modulus below 1) (docs/model.md section 2).
 
@@ -67,19 +67,13 @@ def _map_and_jacobian(x, p, drive, o):
 
 
 def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]:
-    """Quasi-Newton shooting from a run up of ``warmup_cycles`` revolutions; returns
-    the orbit and the map's Jacobian there (no gradients: see :func:`orbit`).
+    """Newton shooting from a run up of ``warmup_cycles`` revolutions; returns the
+    orbit and the map's Jacobian there (no gradients: see :func:`orbit`).
 
-    The map's exact Jacobian (one forward-mode pass per state) is computed at
-    the start; Broyden's update keeps it current from each step, so an
-    iteration costs one plain revolution whatever the number of sprag units.
-    The exact Jacobian is computed again at the end; where Broyden's method did
-    not converge, Newton's (an exact Jacobian every iteration) takes over from
-    the best iterate, at a cost only where that happens. The run up only
-    needs to get near the orbit, so it uses loose tolerances. The map is only as
-    smooth as the adaptive solver's error (~1e-5 in x at rtol 1e-7), so the
-    iteration stops at ``newton_tol`` or once it stagnates below ``accept_tol``;
-    the best iterate is kept.
+    The run up only needs to get near the orbit, so it uses loose tolerances.
+    The map is only as smooth as the adaptive solver's error (~1e-5 in x at
+    rtol 1e-7), so Newton stops at ``newton_tol`` or once it stagnates below
+    ``accept_tol``; the best iterate is kept.
     """
     p, drive = jax.lax.stop_gradient((p, drive))
     T = period(drive)
@@ -89,57 +83,34 @@ def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]
     x0 = to_reduced(p, drive, ys[-1], k * T)
     scale = 1.0 + jnp.abs(x0)
     n = x0.size
-    residual = lambda x, fx: jnp.max(jnp.abs(fx - x) / scale)  # noqa: E731
 
-    def step(x, fx, b):
+    def cond(c):
+        x, res, best, i, bad, stalled = c
+        return (i < o.newton_steps) & (best[1] > o.newton_tol) & ~bad & ~stalled
+
+    def body(c):
+        x, res_prev, best, i, bad, _ = c
+        fx, jac = _map_and_jacobian(x, p, drive, o)
+        r = fx - x
+        res = jnp.max(jnp.abs(r) / scale)
+        better = res < best[1]
+        best = jax.tree.map(lambda a, b: jnp.where(better, a, b), (x, res, jac), best)
         # damped least squares: a neutral direction (multiplier 1, e.g. an output
         # coasting on saturated drag through a cycle without engagement) gets no step
-        a = b - jnp.eye(n)
+        a = jac - jnp.eye(n)
         ata = a.T @ a
-        dx = -jnp.linalg.solve(ata + 1e-12 * jnp.trace(ata) * jnp.eye(n), a.T @ (fx - x))
+        dx = -jnp.linalg.solve(ata + 1e-12 * jnp.trace(ata) * jnp.eye(n), a.T @ r)
         # damp steps much larger than the state's own size (far from the orbit)
         dx = dx * jnp.minimum(1.0, 0.5 / jnp.max(jnp.abs(dx) / scale))
         ok = jnp.all(jnp.isfinite(dx))
-        # never hand a non-finite state to the solver (vmapped loops keep running)
-        return jnp.where(ok, x + dx, x), dx, ok
-
-    def going(c):
-        x, fx, b, res, best, i, bad, stalled = c
-        return (i < o.newton_steps) & (best[1] > o.newton_tol) & ~bad & ~stalled
-
-    def finish(c, x1, f1, b1, ok):
-        x, fx, b, res_prev, best, i, bad, _ = c
-        ok = ok & jnp.all(jnp.isfinite(f1))
-        res = residual(x1, f1)
-        best = jax.tree.map(lambda u, v: jnp.where(res < best[1], u, v), (x1, res, b1), best)
+        bad = bad | ~ok
         stalled = (res < o.accept_tol) & (res > 0.3 * res_prev)
-        return x1, f1, jnp.where(ok, b1, b), res, best, i + 1, bad | ~ok, stalled
+        # never hand a non-finite state to the solver (vmapped loops keep running)
+        return jnp.where(ok, x + dx, x), res, best, i + 1, bad, stalled
 
-    def broyden(c):  # one revolution a step, the map's Jacobian updated from it
-        x, fx, b = c[:3]
-        x1, dx, ok = step(x, fx, b)
-        f1 = cycle_map(x1, p, drive, o)[0]
-        b1 = b + jnp.outer(f1 - fx - b @ dx, dx) / jnp.maximum(dx @ dx, 1e-300)
-        return finish(c, x1, f1, b1, ok)
-
-    def newton(c):  # the exact Jacobian at every iterate
-        x1, _, ok = step(*c[:3])
-        f1, jac1 = _map_and_jacobian(x1, p, drive, o)
-        return finish(c, x1, f1, jac1, ok)
-
-    def start(x, fx, jac, steps, bad):
-        res = residual(x, fx)
-        return x, fx, jac, res, (x, res, jac), steps, bad, jnp.asarray(False)
-
-    f0, jac0 = _map_and_jacobian(x0, p, drive, o)
-    c = jax.lax.while_loop(going, broyden, start(x0, f0, jac0, jnp.asarray(0), failed(warmup)))
-    x, steps, bad = c[4][0], c[5], c[6]
-    fx, jac = _map_and_jacobian(x, p, drive, o)  # exact, for stability and derivatives
-    # where Broyden's method did not converge (an orbit near neutral stability seen
-    # from afar), Newton's takes over; elsewhere this loop does not run
-    done = bad | (residual(x, fx) <= o.accept_tol)
-    c = jax.lax.while_loop(going, newton, start(x, fx, jac, jnp.asarray(0), done))
-    (x, res, jac), steps, bad = c[4], steps + c[5], jnp.where(done, bad, c[6])
+    best = (x0, jnp.asarray(jnp.inf), jnp.zeros((n, n)))
+    init = (x0, jnp.asarray(jnp.inf), best, jnp.asarray(0), failed(warmup), jnp.asarray(False))
+    _, _, (x, res, jac), steps, bad, _ = jax.lax.while_loop(cond, body, init)
     mult = jnp.max(jnp.abs(jnp.linalg.eigvals(jac)))
     result = RESULTS.where(failed(warmup), RESULTS.solver_failed, RESULTS.successful)
     result = RESULTS.where(~failed(result) & (bad | ~(res <= o.accept_tol)), RESULTS.no_orbit,

@@ -40,7 +40,7 @@ class Options(eqx.Module):
         reverse_steps: accepted steps a solve under ``jax.grad`` can record
             (memory ``8 (2 n + 3)`` bytes each, see :mod:`.integrate`).
         warmup_cycles: crank cycles run from rest before the orbit is sought.
-        newton_steps: iterations of the orbit search (each one revolution).
+        newton_steps: Newton iterations of the orbit search.
         newton_tol: relative residual of the one-revolution map that stops Newton.
         accept_tol: largest relative residual accepted as an orbit.
     """
@@ -50,7 +50,7 @@ class Options(eqx.Module):
     max_steps: int = eqx.field(static=True, default=100_000)
     reverse_steps: int = eqx.field(static=True, default=20_000)
     warmup_cycles: int = eqx.field(static=True, default=12)
-    newton_steps: int = eqx.field(static=True, default=20)
+    newton_steps: int = eqx.field(static=True, default=10)
     newton_tol: float = eqx.field(static=True, default=1e-7)
     accept_tol: float = eqx.field(static=True, default=1e-4)
 
