@@ -1,8 +1,8 @@
 """Benchmark over the number of sprag units (not a test): the settled seed grid
 (36 steady speed ratios, 200-600 rpm x 0, 2.5, 5, 7 N m) with 1, 2, 4 and 8
-units, the step's linear algebra by block elimination over the units (the
-package's) against the dense LU (unrolled up to 6 states, LAPACK beyond) in
-the same run.
+units, the step's linear algebra as the package does it ("package": block
+elimination over the units from three units on, the dense path below) against
+the dense LU (unrolled up to 6 states, LAPACK beyond) in the same run.
 
 Each case runs in a fresh process without the program cache, so its first
 call traces and compiles: reported are that first call less the warm time
@@ -84,10 +84,10 @@ def main() -> None:
     rows = []
     for u in units:
         dense = u in [int(d) for d in args.dense_units.split(",") if d]
-        for linear in ("block", *(("dense",) if dense else ())):
+        for linear in ("package", *(("dense",) if dense else ())):
             r = case(u, linear, args.points)
             rows.append((u, linear, r))
-            print(f"{u} units, {linear:5s}: first call {r['first']:6.1f} s, warm "
+            print(f"{u} units, {linear:7s}: first call {r['first']:6.1f} s, warm "
                   f"{r['warm']:6.2f} s, peak {r['peak_mb']:6.0f} MB, {r['steps']:.0f} steps a "
                   "revolution", flush=True)
     base = {lin: next(r for u, lv, r in rows if u == units[0] and lv == lin)

@@ -93,7 +93,7 @@ def test_step_solve_is_the_same_on_both_sides_of_the_unroll_limit(n, monkeypatch
     np.testing.assert_allclose(got[0], np.linalg.solve(a, b[..., None])[..., 0], rtol=1e-10)
 
 
-@pytest.mark.parametrize("units, border", [(1, 2), (2, 2), (4, 2), (8, 3), (32, 2)])
+@pytest.mark.parametrize("units, border", [(1, 2), (3, 2), (4, 2), (8, 3), (32, 2)])
 def test_block_jacobian_and_elimination_equal_a_dense_solve(units, border):
     """Random arrowhead matrices M (2 x 2 unit blocks, coupled through the border),
     well and badly scaled: the pieces read off ``y -> M y`` by the colored passes

@@ -78,19 +78,12 @@ class Arrowhead(eqx.Module):
         """The pieces of ``d fn / dy`` at ``y`` from ``2 + border`` forward passes
         (the units' first and second columns all at once, as no two units share a
         row outside the border; each border column) and ``border`` reverse passes
-        (the border rows), whatever the number of units; for states no longer
-        than that, from one forward pass per state."""
+        (the border rows), whatever the number of units."""
         u, k = self.units, self.border
         n = 2 * u + k
         if y.shape != (n,):
             raise ValueError(f"an arrowhead of {u} units and a border of {k} has {n} "
                              f"states, not {y.shape}")
-        if n <= 2 + 2 * k:  # as few passes, all forward: the dense Jacobian, read as blocks
-            jac = jax.jacfwd(fn)(y)
-            i = jnp.arange(u)
-            return Blocks(d00=jac[i, i], d01=jac[i, u + i], d10=jac[u + i, i],
-                          d11=jac[u + i, u + i], b0=jac[:u, 2 * u:], b1=jac[u:2 * u, 2 * u:],
-                          c0=jac[2 * u:, :u], c1=jac[2 * u:, u:2 * u], a=jac[2 * u:, 2 * u:])
         seeds = jnp.zeros((2 + k, n), y.dtype)
         seeds = seeds.at[0, :u].set(1.0).at[1, u:2 * u].set(1.0)
         seeds = seeds.at[2 + jnp.arange(k), 2 * u + jnp.arange(k)].set(1.0)
