@@ -60,7 +60,8 @@ def test_bad_parameter_file_gives_one_line_and_status_2(tmp_path, text, word):
         (["process", "{d}/raw.txt", "--out", "{d}/raw.txt"], "is also an input"),
         (["kinematics", "--out", "/dev/null", "--no-figure"], "not a regular file"),
         (["pseudostatic", "--params", "{d}/latin1.toml", "--out", "{d}/p.csv"], "not UTF-8"),
-        (["kinematics", "--out", "{d}/afile/k.csv", "--no-figure"], "afile"),
+        (["kinematics", "--out", "{d}/afile/k.csv", "--no-figure"],
+         "a file is where a folder of the output path is needed"),
     ],
 )
 def test_outputs_that_would_clash_are_refused_before_anything_is_written(tmp_path, capsys, args,

@@ -55,7 +55,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     except OSError as e:  # a missing input, a full disk, a read-only folder, ...
         where = f": {e.filename}" if e.filename else ""
-        print(f"bcvt: error: {e.strerror or e}{where}", file=sys.stderr)
+        reason = e.strerror or str(e)
+        if isinstance(e, (FileExistsError, NotADirectoryError)):
+            reason = "a file is where a folder of the output path is needed"
+        print(f"bcvt: error: {reason}{where}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("bcvt: interrupted", file=sys.stderr)
