@@ -46,7 +46,7 @@ def exit_on_signals() -> None:
     def watch() -> None:
         while True:
             got = os.read(read, 1)
-            if got and got[0] in _WORDS and signal.getsignal(got[0]) is not signal.SIG_IGN:
+            if got and got[0] in _WORDS:  # only signals we handle reach the pipe
                 _leave(got[0])
 
     threading.Thread(target=watch, daemon=True, name="bcvt-signals").start()

@@ -21,6 +21,7 @@ _jax.config.update("jax_enable_x64", True)
 
 from ._errors import RESULTS as RESULTS  # noqa: E402
 from ._errors import BcvtError as BcvtError  # noqa: E402
+from ._errors import BcvtWarning as BcvtWarning  # noqa: E402
 from ._errors import FitError as FitError  # noqa: E402
 from ._errors import FitWarning as FitWarning  # noqa: E402
 from ._errors import LinkageError as LinkageError  # noqa: E402

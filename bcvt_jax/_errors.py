@@ -45,7 +45,12 @@ _SOLVER_HINT = ("raise max_steps (reverse_steps under jax.grad), loosen rtol/ato
                 "the parameters (a very stiff kappa_sprag or tiny w_reg)")
 
 
-class FitWarning(UserWarning):
+class BcvtWarning(UserWarning):
+    """Base class: something worked around or to take with care; the CLI prints
+    each as one line ``bcvt: warning: <message>``."""
+
+
+class FitWarning(BcvtWarning):
     """A fit that ran, whose error estimate the user should take with care."""
 
 

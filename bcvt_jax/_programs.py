@@ -40,13 +40,13 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from ._errors import RESULTS
+from ._errors import RESULTS, BcvtWarning
 from ._io import atomic_write
 
 _FORMAT = 1  # bump when the entry layout changes
 
 
-class CacheWarning(UserWarning):
+class CacheWarning(BcvtWarning):
     """A cache entry could not be read or written; the program was rebuilt."""
 
 

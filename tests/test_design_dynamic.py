@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from reference.differences import derivative_and_differences
 
 import bcvt_jax as bcvt
 from bcvt_jax import Options
@@ -41,19 +42,7 @@ def test_dynamic_objective_jacobian_matches_finite_differences():
                   model="dynamic", options=tight)
     y = fs.to_y(SEED)
     err = lambda v: _residuals_and_ratio(v, pb)[0][:2]  # noqa: E731  (the speed-ratio part)
-    steps = jnp.concatenate([h * jnp.eye(y.size) for h in (5e-3, 1e-2)])
-    # one program: the Jacobian, and the residuals at y +- h e_i for both h
-    jac, vals = jax.jit(lambda y: (jax.jacfwd(err)(y),
-                                   jax.vmap(err)(jnp.concatenate([y + steps, y - steps]))))(y)
-    jac, vals = np.asarray(jac), np.asarray(vals)
-    n = y.size
-
-    def central(k):  # k = 0: h = 5e-3, k = 1: h = 1e-2
-        h = (5e-3, 1e-2)[k]
-        plus, minus = vals[k * n:(k + 1) * n], vals[2 * n + k * n:2 * n + (k + 1) * n]
-        return ((plus - minus) / (2 * h)).T
-
-    fd = (4 * central(0) - central(1)) / 3
+    jac, fd = derivative_and_differences(jax.jacfwd(err), err, y, np.full(y.size, 5e-3))
     big = np.abs(fd) > 1e-3 * np.abs(fd).max()
     np.testing.assert_allclose(jac[big], fd[big], rtol=1e-4)
 

@@ -40,11 +40,11 @@ def damaged(draw, lines: list[str], sep: str):
     """``lines`` (a header, then rows) with a few random faults."""
     out = list(lines)
     for _ in range(draw(st.integers(1, 4))):
-        kind = draw(st.sampled_from(["cell", "cell", "drop", "repeat", "swap", "cut", "bytes",
-                                     "header"]))
-        i = draw(st.integers(0, len(out) - 1)) if out else 0
         if not out:
             break
+        kind = draw(st.sampled_from(["cell", "cell", "drop", "repeat", "swap", "cut", "bytes",
+                                     "header"]))
+        i = draw(st.integers(0, len(out) - 1))
         if kind == "cell":
             fields = out[i].split(sep)
             fields[draw(st.integers(0, len(fields) - 1))] = draw(cells)

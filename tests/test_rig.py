@@ -390,13 +390,6 @@ def _processed(tmp_path, name, header, rows):
     return path
 
 
-def _read_warned(path):
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RigLogWarning)
-        log = read_log(path)
-    return log, [str(w.message) for w in caught if issubclass(w.category, RigLogWarning)]
-
-
 def test_processed_log_faults(tmp_path):
     src = (LOGS / "processed" / "cycles_300rpm_2.5Nm.csv").read_text().splitlines()
     head, rows = src[0], src[1:]
@@ -450,7 +443,7 @@ def test_processed_log_faults(tmp_path):
         read_log(_processed(tmp_path, "fifth.csv", head, rows[:100]))  # a fifth of a turn
 
 
-def test_processed_log_of_any_sampling_is_read_as_whole_cycles(tmp_path):
+def test_processed_log_of_any_sampling_is_read_as_whole_cycles(tmp_path, data_rig):
     """The contract is "any number of whole crank cycles": a closing sample, other
     sampling rates and partial cycles at either end are read; their whole cycles
     give the same operating point and speed ratio as the log itself."""
@@ -463,8 +456,8 @@ def test_processed_log_of_any_sampling_is_read_as_whole_cycles(tmp_path):
     last, prev = (np.array(r.split(","), float) for r in (rows[-1], rows[-2]))
     closing = last + (last - prev)
     closing[1] = 360.0 * round(closing[1] / 360.0)
-    closed, msgs = _read_warned(_processed(tmp_path, "closed.csv", head,
-                                           [*rows, ",".join(f"{x:.10g}" for x in closing)]))
+    closed, msgs = _read(_processed(tmp_path, "closed.csv", head,
+                                    [*rows, ",".join(f"{x:.10g}" for x in closing)]), data_rig)
     assert msgs == [] and (closed.n_cycles, closed.points_per_rev) == (3, 500)
     np.testing.assert_array_equal(closed.theta_out, log.theta_out)
     for name, part, n_cycles, k, warned in [
@@ -473,7 +466,7 @@ def test_processed_log_of_any_sampling_is_read_as_whole_cycles(tmp_path):
         ("tail.csv", rows[:1400], 2, 500, "partial last cycle (0.80 turn recorded)"),
         ("head.csv", rows[100:], 2, 500, "partial first cycle (0.80 turn recorded)"),
     ]:
-        got, msgs = _read_warned(_processed(tmp_path, name, head, part))
+        got, msgs = _read(_processed(tmp_path, name, head, part), data_rig)
         assert (got.n_cycles, got.points_per_rev) == (n_cycles, k), name
         assert [warned in m for m in msgs] == ([True] if warned else []), (name, msgs)
         assert got.rpm == pytest.approx(log.rpm, rel=1e-6), name

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from reference.differences import derivative_and_differences
 from reference.hard_switching import simulate_hard
 
 import bcvt_jax._cli as cli
@@ -172,18 +173,7 @@ def test_gradients_match_central_differences():
         return steady_speed_ratio(p.replace(**dict(zip(names, v[:4]))), 400.0, v[4], **kw)
 
     v0 = jnp.array([float(getattr(p, n)) for n in names] + [2.5])
-    rels = (5e-3, 1e-2)
-    steps = jnp.concatenate([jnp.diag(rel * v0) for rel in rels])
-    # one program: the gradient, and f at v0 +- h e_i for both steps
-    g, vals = jax.jit(lambda v: (jax.grad(f)(v),
-                                 jax.vmap(f)(jnp.concatenate([v + steps, v - steps]))))(v0)
-    g, vals = np.asarray(g), np.asarray(vals)
-
-    def central(k):  # k = 0: steps of 0.5 %, k = 1: of 1 %
-        h = rels[k] * np.asarray(v0)
-        return (vals[5 * k:5 * k + 5] - vals[10 + 5 * k:15 + 5 * k]) / (2 * h)
-
-    fd = (4 * central(0) - central(1)) / 3
+    g, fd = derivative_and_differences(jax.grad(f), f, v0, 5e-3 * np.asarray(v0))
     np.testing.assert_allclose(g, fd, rtol=1e-4)
 
 

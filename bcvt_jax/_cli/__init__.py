@@ -67,10 +67,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _one_line(default):
-    """``warnings.showwarning`` that prints the package's own warnings (faults in a
-    log worked around, limits of a fit's error estimate) as one line each."""
+    """``warnings.showwarning`` that prints the package's own warnings
+    (:class:`~bcvt_jax.BcvtWarning`: faults in a log worked around, limits of a
+    fit's error estimate, an unusable cache entry) as one line each."""
+    from .. import BcvtWarning
+
     def show(message, category, filename, lineno, file=None, line=None):
-        if issubclass(category, UserWarning) and f"{os.sep}bcvt_jax{os.sep}" in filename:
+        if issubclass(category, BcvtWarning):
             print(f"bcvt: warning: {message}", file=sys.stderr)
         else:
             default(message, category, filename, lineno, file, line)

@@ -126,8 +126,8 @@ class Params(eqx.Module):
 
 PARAMETER_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Params))
 CURVE_NAMES = ("spring_deflection", "spring_torque")
-#: Most sprag units a model may have: the state grows as 2 n + 2 and each step
-#: factorises an (2 n + 2)-square matrix, so beyond this memory and time run away.
+#: Most sprag units a model may have: the state grows as 2 n + 2 and the orbit
+#: search's Jacobian as its square, so beyond this memory and time run away.
 MAX_UNITS = 32
 SCALAR_NAMES: tuple[str, ...] = tuple(
     n for n in PARAMETER_NAMES if n not in CURVE_NAMES and n != "n_units"

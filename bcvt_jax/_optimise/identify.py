@@ -288,7 +288,7 @@ AT_BOUND = 0.01
 def _refuse_bounds(fs: FreeSet, start: Params, y) -> None:
     """A fit that drives parameters onto their bounds has not found the logs'
     values: the logs and the model disagree beyond what they can explain."""
-    u = np.exp(-np.logaddexp(0.0, -np.asarray(y, float)))  # sigmoid, no overflow
+    u = np.asarray(jax.nn.sigmoid(jnp.asarray(y)))  # place in the bounds (freeparams)
     at = [i for i, ui in enumerate(u) if ui < AT_BOUND or ui > 1 - AT_BOUND]
     if not at:
         return

@@ -101,6 +101,13 @@ def _window_mean(t: np.ndarray, y: np.ndarray, centres: np.ndarray, width: np.nd
 # Processing
 
 
+def _cycle_instants(starts: np.ndarray, points_per_rev: int) -> np.ndarray:
+    """``points_per_rev`` instants of each cycle, evenly spaced in time from its start
+    (``starts``: the times cycles begin, and the end of the last), its end not repeated."""
+    j = np.arange(points_per_rev) / points_per_rev
+    return (starts[:-1, None] + np.diff(starts)[:, None] * j[None, :]).ravel()
+
+
 def brake_torque_of(output_torque: np.ndarray, omega_out: np.ndarray,
                     name: str = "rig log") -> float:
     """Brake torque [N m] of a log: the mean output torque where the output
@@ -139,9 +146,8 @@ def process_traces(tr: RawTraces, *, points_per_rev: int = 500, lowpass: float |
             "record at least two crank turns"
         )
     starts = np.interp(two_pi * np.arange(m0, m1 + 1), tr.th2_edge, tr.th2_edge_t)
-    j = np.arange(points_per_rev) / points_per_rev
+    ts = _cycle_instants(starts, points_per_rev)
     period = np.diff(starts)
-    ts = (starts[:-1, None] + period[:, None] * j[None, :]).ravel()
     width = np.repeat(period / points_per_rev, points_per_rev)
     n_cycles = len(period)
 
@@ -208,10 +214,10 @@ MAX_ROWS = 5_000_000
 
 def _read_processed(path: Path, *, points_per_rev: int, savgol_window: int, savgol_order: int,
                     rpm, brake_torque) -> ProcessedLog:
-    name = path.name
-    if path.stat().st_size > 200 * MAX_ROWS:
-        raise LogFormatError(f"{name}: {path.stat().st_size / 1e9:.1f} GB is more than a "
-                             f"processed log holds (at most {MAX_ROWS} rows)")
+    name, size = path.name, path.stat().st_size
+    if size > 200 * MAX_ROWS:
+        raise LogFormatError(f"{name}: {size / 1e9:.1f} GB is more than a processed log "
+                             f"holds (at most {MAX_ROWS} rows)")
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as e:
@@ -243,8 +249,7 @@ def _read_processed(path: Path, *, points_per_rev: int, savgol_window: int, savg
             row = int(np.flatnonzero(~np.isfinite(v))[0]) + 2
             raise LogFormatError(f"{name}: NaN or infinite {h} in line {row}")
     messages: list[str] = []
-    col = _whole_cycles(col, name, points_per_rev, messages)
-    n = col.pop("points_per_rev")
+    col, n, cycle_rpm = _whole_cycles(col, name, points_per_rev, messages)
     for h in ("theta4", "link_force", "output_torque"):
         if np.ptp(col[h]) == 0:
             if h == "theta4":
@@ -260,7 +265,7 @@ def _read_processed(path: Path, *, points_per_rev: int, savgol_window: int, savg
         speeds[om] = col[om] if om in col else (
             savgol_derivative(angles[ang], savgol_window, savgol_order) / dt)
     if rpm is None:
-        rpm = col["rpm"]
+        rpm = cycle_rpm
     if brake_torque is None:
         brake_torque = brake_torque_of(col["output_torque"], speeds["omega_out"], name)
     return ProcessedLog(
@@ -270,13 +275,15 @@ def _read_processed(path: Path, *, points_per_rev: int, savgol_window: int, savg
     )
 
 
-def _whole_cycles(col: dict, name: str, points_per_rev: int, messages: list[str]) -> dict:
+def _whole_cycles(col: dict, name: str, points_per_rev: int,
+                  messages: list[str]) -> tuple[dict, int, float]:
     """The whole crank cycles of a processed log's columns (degrees), each on
-    instants evenly spaced in time, its end not repeated. Rows already laid out so
-    are kept as they are; any other sampling is resampled to ``points_per_rev``
-    instants per cycle. A closing sample at the end of the last cycle is
-    accepted; partial cycles at either end are left out with a warning. Adds
-    ``points_per_rev`` and ``rpm`` (mean crank speed over the cycles)."""
+    instants evenly spaced in time, its end not repeated; with the instants per
+    cycle and the mean crank speed over the cycles [rpm]. Rows already laid out
+    so are kept as they are; any other sampling is resampled to
+    ``points_per_rev`` instants per cycle. A closing sample at the end of the
+    last cycle is accepted; partial cycles at either end are left out with a
+    warning."""
     t, deg = col["t"], col["theta2"]
     if np.any(np.diff(t) <= 0):
         row = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 3
@@ -324,15 +331,12 @@ def _whole_cycles(col: dict, name: str, points_per_rev: int, messages: list[str]
     slope_end = (t[-1] - t[-2]) / (deg[-1] - deg[-2])
     times = np.where(bounds <= deg[-1], np.interp(bounds, deg, t),
                      t[-1] + (bounds - deg[-1]) * slope_end)
-    out = {"rpm": 60.0 * (last - first) / (times[-1] - times[0])}
+    rpm = 60.0 * (last - first) / (times[-1] - times[0])
     if on_grid:
-        out.update({h: v[inside] for h, v in col.items()}, points_per_rev=n)
-        return out
-    j = np.arange(points_per_rev) / points_per_rev
-    ts = (times[:-1, None] + np.diff(times)[:, None] * j[None, :]).ravel()
-    out.update({h: np.interp(ts, t, v) for h, v in col.items()}, points_per_rev=points_per_rev)
-    out["t"] = ts
-    return out
+        return {h: v[inside] for h, v in col.items()}, n, rpm
+    ts = _cycle_instants(times, points_per_rev)
+    return {h: ts if h == "t" else np.interp(ts, t, v) for h, v in col.items()}, \
+        points_per_rev, rpm
 
 
 def is_processed(path: str | os.PathLike) -> bool:

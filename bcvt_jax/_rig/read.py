@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from .._errors import LogFormatError, ParameterError
+from .._errors import BcvtWarning, LogFormatError, ParameterError
 from .._io import load_numbers
 from .._model.params import Params
 from .signal import savgol_derivative
@@ -53,7 +53,7 @@ ZERO_POINTS_PER_REV = 1000
 ZERO_WINDOW = 41
 
 
-class RigLogWarning(UserWarning):
+class RigLogWarning(BcvtWarning):
     """A fault in a rig log that was worked around (counts in the message)."""
 
 
