@@ -19,6 +19,9 @@ import jax as _jax  # noqa: E402
 
 _jax.config.update("jax_enable_x64", True)
 
+from ._compare import CompareWarning as CompareWarning  # noqa: E402
+from ._compare import Comparison as Comparison  # noqa: E402
+from ._compare import compare as compare  # noqa: E402
 from ._errors import RESULTS as RESULTS  # noqa: E402
 from ._errors import BcvtError as BcvtError  # noqa: E402
 from ._errors import BcvtWarning as BcvtWarning  # noqa: E402
@@ -73,6 +76,7 @@ from ._rig.process import ProcessedLog as ProcessedLog  # noqa: E402
 from ._rig.process import process_traces as process_traces  # noqa: E402
 from ._rig.process import read_log as read_log  # noqa: E402
 from ._rig.process import write_processed as write_processed  # noqa: E402
+from ._rig.read import CalibrationWarning as CalibrationWarning  # noqa: E402
 from ._rig.read import RawTraces as RawTraces  # noqa: E402
 from ._rig.read import RigCalibration as RigCalibration  # noqa: E402
 from ._rig.read import RigLogWarning as RigLogWarning  # noqa: E402
@@ -107,6 +111,7 @@ from ._sweep import stack_params as stack_params  # noqa: E402
 from ._sweep import sweep as sweep  # noqa: E402
 
 _PLOTS = (
+    "compare_figure",
     "design_figure",
     "draw_linkage",
     "fit_figure",

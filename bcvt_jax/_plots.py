@@ -104,52 +104,152 @@ def design_figure(target, achieved, design: Params, reference: Params):
     return fig
 
 
-def fit_figure(data, model, *, max_logs: int = 6):
-    """Measured (dots) vs fitted (lines) output speed and output angle for each
-    log (the seed's figs. 80-81), and speed ratio measured vs predicted across
-    the logs (fig. 82). ``data`` is a LogData, ``model`` its model channels."""
-    tho, wo, _, ratio = (np.asarray(a) for a in model)
+def _ratio_against_rpm(ax, rpm, torque, measured, model, model_label: str):
+    """Speed ratio against input speed per brake torque: measured (circles) and
+    the model at the same points (crosses joined), the seed's fig. 82."""
+    rpm, torque, measured, model = map(np.asarray, (rpm, torque, measured, model))
+    groups = np.round(torque, 1)
+    for j, t in enumerate(np.unique(groups)):
+        sel = groups == t
+        order = np.argsort(rpm[sel])
+        ax.plot(rpm[sel][order], measured[sel][order], "o", color=f"C{j}", mfc="none",
+                label=f"{t:g} N m measured")
+        ax.plot(rpm[sel][order], model[sel][order], "x-", color=f"C{j}", ms=4, lw=1,
+                label=f"{t:g} N m {model_label}")
+    ax.set_xlabel("input speed [rpm]")
+    ax.set_ylabel("speed ratio [-]")
+    ax.set_title(f"speed ratio: measured (circles), {model_label} (crosses)", fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6, ncol=2)
+
+
+def _parity(ax, measured, model, *, tolerance: float | None = None, labels=()):
+    """Model against measured speed ratio on the data's range, with the band of
+    +-``tolerance`` (relative) and the five worst points outside it labelled."""
+    measured, model = np.asarray(measured), np.asarray(model)
+    ok = np.isfinite(model)
+    both = np.concatenate([measured, model[ok]])
+    pad = 0.05 * np.ptp(both) + 1e-6
+    lim = np.array([both.min() - pad, both.max() + pad])
+    ax.plot(lim, lim, color="0.5", lw=1)
+    if tolerance is not None:
+        ax.fill_between(lim, lim * (1 - tolerance), lim * (1 + tolerance), color="0.85",
+                        label=f"within {100 * tolerance:g} %")
+        miss = np.where(ok, np.abs(model / measured - 1), 0.0)
+        for i in np.argsort(-miss)[:5]:
+            if miss[i] > tolerance and i < len(labels):
+                ax.annotate(labels[i], (measured[i], model[i]), fontsize=7,
+                            xytext=(4, -3), textcoords="offset points")
+        ax.legend(fontsize=7, loc="upper left")
+    ax.plot(measured[ok], model[ok], "o", color="C0", ms=4)
+    ax.set_xlim(lim)
+    ax.set_ylim(lim)
+    ax.set_xlabel("measured speed ratio [-]")
+    ax.set_ylabel("model speed ratio [-]")
+    ax.grid(alpha=0.3)
+
+
+def fit_figure(data, model, *, max_logs: int = 6, fit=None):
+    """The fit report: for each log (at most ``max_logs``) measured (dots) and fitted
+    (line) output speed, output angle and housing angle, with the residual
+    (measured - model) below each; then speed ratio measured against fitted across
+    the logs (the seed's figs. 80-82). ``data`` is a LogData, ``model`` its model
+    channels; ``fit`` (the :class:`~bcvt_jax.FitResult`) adds the fitted values'
+    correlations and names what the logs cannot determine."""
+    tho, wo, ths, ratio = (np.asarray(a) for a in model)
     n = min(len(data.names), max_logs)
-    fig, axes = plt.subplots(n + 1, 2, figsize=(10, 2.2 * (n + 1)), squeeze=False)
+    channels = [
+        ("output speed [rad/s]", np.asarray(data.omega_out), wo, 1.0),
+        ("output angle [deg]", np.asarray(data.theta_out), tho, 180 / np.pi),
+        ("housing angle [deg]", np.asarray(data.theta4), ths, 180 / np.pi),
+    ]
+    fig = plt.figure(figsize=(12, 2.9 * n + 3.6))
+    grid = fig.add_gridspec(2 * n + 1, 3, height_ratios=[2, 1] * n + [3.2], hspace=0.15)
     x_label = "time in cycle [s]" if data.window == "steady" else "time [s]"
+    pick = np.asarray(data.pick)
     for i in range(n):
         ts = np.asarray(data.ts[i])
         title = (f"{data.names[i]}: {float(data.rpm[i]):.0f} rpm, "
                  f"{float(data.brake_torque[i]):.2f} N m")
-        for ax, meas, sim, label in [
-            (axes[i, 0], data.omega_out[i], wo[i], "output speed [rad/s]"),
-            (axes[i, 1], np.degrees(data.theta_out[i]), np.degrees(tho[i]), "output angle [deg]"),
-        ]:
-            ax.plot(ts, np.asarray(meas), ".", ms=2, color="0.3", label="measured")
-            ax.plot(ts, sim, "-", color="C3", label="fitted model")
+        for k, (label, meas, sim, unit) in enumerate(channels):
+            ax = fig.add_subplot(grid[2 * i, k])
+            res = fig.add_subplot(grid[2 * i + 1, k], sharex=ax)
+            ax.plot(ts, meas[i] * unit, ".", ms=2, color="0.3", label="measured")
+            ax.plot(ts, sim[i] * unit, "-", color="C3", lw=1.2, label="fitted model")
+            if len(pick):
+                ax.plot(ts[pick], meas[i][pick] * unit, "o", ms=2.5, mfc="none", color="C0",
+                        label="fitted samples")
+            res.plot(ts, (meas[i] - sim[i]) * unit, "-", color="C0", lw=0.8)
+            res.axhline(0, color="0.5", lw=0.8)
             ax.set_ylabel(label, fontsize=8)
+            res.set_ylabel("meas - model", fontsize=7)
             ax.set_title(title, fontsize=8)
-            ax.grid(alpha=0.3)
-        axes[i, 0].legend(fontsize=7)
-    for ax in axes[n - 1]:
-        ax.set_xlabel(x_label)
-    ax = axes[n, 0]
+            ax.tick_params(labelbottom=False, labelsize=7)
+            res.tick_params(labelsize=7)
+            for a in (ax, res):
+                a.grid(alpha=0.3)
+            if i == 0 and k == 0:
+                ax.legend(fontsize=7)
+            if i == n - 1:
+                res.set_xlabel(x_label, fontsize=8)
     measured = np.asarray(data.speed_ratio)
-    rpm = np.asarray(data.rpm)
-    torque = np.asarray(data.brake_torque)
-    for j, t in enumerate(np.unique(np.round(torque, 1))):
-        sel = np.round(torque, 1) == t
-        order = np.argsort(rpm[sel])
-        ax.plot(rpm[sel][order], measured[sel][order], "o", color=f"C{j}", mfc="none",
-                label=f"measured {t:g} N m")
-        ax.plot(rpm[sel][order], ratio[sel][order], "-", color=f"C{j}")
-    ax.set_xlabel("input speed [rpm]")
-    ax.set_ylabel("speed ratio [-]")
-    ax.set_title("speed ratio: measured (circles), fitted model (lines)", fontsize=8)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=6)
-    ax = axes[n, 1]
-    lim = [0, max(measured.max(), ratio.max()) * 1.1]
-    ax.plot(lim, lim, color="0.6", lw=1)
-    ax.plot(measured, ratio, "o", color="C0")
-    ax.set_xlabel("measured speed ratio")
-    ax.set_ylabel("predicted speed ratio")
-    ax.grid(alpha=0.3)
+    if data.window == "steady":
+        _ratio_against_rpm(fig.add_subplot(grid[2 * n, 0]), data.rpm, data.brake_torque,
+                           measured, ratio, "fitted model")
+        _parity(fig.add_subplot(grid[2 * n, 1]), measured, ratio)
+    if fit is not None and len(fit.free) > 1:
+        ax = fig.add_subplot(grid[2 * n, 2])
+        free = list(fit.free)
+        c = np.asarray(fit.correlation, dtype=float)
+        im = ax.imshow(np.nan_to_num(c), vmin=-1, vmax=1, cmap="RdBu_r")
+        for (a, b), v in np.ndenumerate(c):
+            ax.text(b, a, "-" if np.isnan(v) else f"{v:+.2f}", ha="center", va="center",
+                    fontsize=7, color="w" if abs(np.nan_to_num(v)) > 0.95 else "k")
+        ax.set_xticks(range(len(free)), free, rotation=30, fontsize=7, ha="right")
+        ax.set_yticks(range(len(free)), free, fontsize=7)
+        title = "correlations of the fitted values (|r| > 0.95: white)"
+        if fit.unidentifiable:
+            title += f"\nnot determined by these logs: {', '.join(fit.unidentifiable)}"
+        ax.set_title(title, fontsize=8)
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.subplots_adjust(left=0.06, right=0.98, top=0.98, bottom=0.05, wspace=0.3)
+    return fig
+
+
+def compare_figure(cmp, *, tolerance: float = 0.01, worst: int = 2):
+    """The model beside a campaign (a :class:`~bcvt_jax.Comparison`): speed ratio
+    against rpm per brake torque, measured and model (the seed's fig. 82); their
+    parity with the +-``tolerance`` band; and the mean cycles of the ``worst``
+    logs (largest speed-ratio difference) against the model's."""
+    rel = np.abs(cmp.relative_difference)
+    order = [int(i) for i in np.argsort(np.nan_to_num(-rel, nan=1.0)) if np.isfinite(rel[i])]
+    shown = order[:worst]
+    fig, axes = plt.subplots(1 + len(shown), 2, figsize=(11, 4.2 + 3.0 * len(shown)),
+                             squeeze=False)
+    _ratio_against_rpm(axes[0, 0], cmp.rpm, cmp.brake_torque, cmp.measured_speed_ratio,
+                       cmp.model_speed_ratio, "model")
+    _parity(axes[0, 1], cmp.measured_speed_ratio, cmp.model_speed_ratio, tolerance=tolerance,
+            labels=[f"{r:.0f} rpm, {t:.1f} N m" for r, t in zip(cmp.rpm, cmp.brake_torque)])
+    met = int(np.sum(rel <= tolerance))
+    axes[0, 1].set_title(f"{met} of {len(rel)} logs within {100 * tolerance:g} %", fontsize=9)
+    tho, _, ths, _ = cmp.model
+    for row, i in enumerate(shown, start=1):
+        ts = np.asarray(cmp.data.ts[i])
+        title = (f"{cmp.names[i]}: {cmp.rpm[i]:.0f} rpm, {cmp.brake_torque[i]:.2f} N m; "
+                 f"speed ratio {100 * cmp.relative_difference[i]:+.2f} %")
+        for ax, meas, sim, label, rms in [
+            (axes[row, 0], cmp.data.theta4[i], ths[i], "housing angle θ4 [deg]",
+             cmp.rms_theta4[i]),
+            (axes[row, 1], cmp.data.theta_out[i], tho[i], "output advance [deg]",
+             cmp.rms_theta_out[i]),
+        ]:
+            ax.plot(ts, np.degrees(np.asarray(meas)), ".", ms=2, color="0.3", label="measured")
+            ax.plot(ts, np.degrees(sim), "-", color="C3", label="model")
+            ax.set_ylabel(label, fontsize=8)
+            ax.set_title(f"{title}; RMS {rms:.2f} deg", fontsize=8)
+            ax.grid(alpha=0.3)
+            ax.set_xlabel("time in cycle [s]", fontsize=8)
+        axes[row, 0].legend(fontsize=7)
     fig.tight_layout()
     return fig
 

@@ -250,6 +250,10 @@ class Simulation(eqx.Module):
         output_torque_max: its peak [N m].
         link_force_max: peak |F3| of each coupler [N].
         input_torque_mean, input_torque_max: crank torque, all throws [N m].
+        input_power, output_power: mean power into the crank and into the brake
+            over the cycle [W] (the difference is lost in bearings, damping,
+            clutch slip).
+        efficiency: output_power / input_power [-] (NaN where no power goes in).
         bearing_load_o2, bearing_load_o4, casing_force: peak radial loads on the
             crank bearing O2, the output-axis bearing O4 and their vector sum
             (sprag mass eccentricity included if given) [N].
@@ -274,6 +278,9 @@ class Simulation(eqx.Module):
     link_force_max: jnp.ndarray | None = None
     input_torque_mean: jnp.ndarray | None = None
     input_torque_max: jnp.ndarray | None = None
+    input_power: jnp.ndarray | None = None
+    output_power: jnp.ndarray | None = None
+    efficiency: jnp.ndarray | None = None
     bearing_load_o2: jnp.ndarray | None = None
     bearing_load_o4: jnp.ndarray | None = None
     casing_force: jnp.ndarray | None = None
@@ -340,6 +347,9 @@ def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
     eng = engagement(p, cyc)
     o2, o4, casing = bearing_loads(p, cyc)
     total_in = jnp.sum(cyc.input_torque[:-1], axis=-1)
+    w2 = drive.crank(cyc.t[:-1])[1]
+    power_in = jnp.mean(total_in * w2)
+    power_out = jnp.mean(cyc.brake_torque[:-1] * cyc.wo[:-1])
     out.update(
         speed_ratio=cyc.tho[-1] / (2 * jnp.pi),
         settled=~failed(orb.result) & (orb.multiplier < 1.0),
@@ -351,6 +361,9 @@ def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
         output_torque_max=jnp.max(cyc.brake_torque),
         link_force_max=jnp.max(jnp.abs(cyc.link_force), axis=0),
         input_torque_mean=jnp.mean(total_in), input_torque_max=jnp.max(total_in),
+        input_power=power_in, output_power=power_out,
+        efficiency=jnp.where(power_in > 0, power_out / jnp.where(power_in > 0, power_in, 1.0),
+                             jnp.nan),
         bearing_load_o2=jnp.max(o2), bearing_load_o4=jnp.max(o4), casing_force=jnp.max(casing),
     )
     for r in (orb.result, result_c):

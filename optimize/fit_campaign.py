@@ -49,7 +49,7 @@ def main():
     data = prepare_logs(logs, n_points=60)
     from bcvt_jax import save_figure
 
-    save_figure(bcvt.fit_figure(data, r.model), Path(args.out).with_suffix(".png"))
+    save_figure(bcvt.fit_figure(data, r.model, fit=r), Path(args.out).with_suffix(".png"))
     print(f"wrote {args.out} and its figure")
 
 

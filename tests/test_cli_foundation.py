@@ -6,6 +6,7 @@ import sys
 import numpy as np
 import pytest
 
+import bcvt_jax
 from bcvt_jax._cli import main
 
 
@@ -22,12 +23,16 @@ def test_kinematics_table_and_figure(tmp_path):
 
 def test_pseudostatic_table(tmp_path):
     out = tmp_path / "ps.csv"
-    assert main(["pseudostatic", "--torque", "0:7:0.5", "--out", str(out)]) == 0
-    assert out.read_text().startswith("brake_torque,speed_ratio")
+    assert main(["pseudostatic", "--torque", "0:7:0.5", "--rpm", "60,300",
+                 "--out", str(out)]) == 0
+    assert out.read_text().startswith("rpm,brake_torque,speed_ratio,engagement_angle_deg\n")
     table = np.loadtxt(out, delimiter=",", skiprows=1)
-    np.testing.assert_allclose(table[:, 0], np.arange(0, 7.01, 0.5))
-    assert table[0, 1] == pytest.approx(0.05771, abs=1e-4)
-    assert table[5, 1] == pytest.approx(0.04118, abs=1e-4)
+    np.testing.assert_array_equal(table[:, 0], [60.0] * 15 + [300.0] * 15)
+    np.testing.assert_allclose(table[:15, 1], np.arange(0, 7.01, 0.5))
+    # the seed's published numbers (MODEL.md): unloaded and at 2.5 N m
+    assert table[0, 2] == pytest.approx(0.05771, abs=1e-4)
+    assert table[5, 2] == pytest.approx(0.04118, abs=1e-4)
+    np.testing.assert_array_equal(table[15:, 1:], table[:15, 1:])  # speed-independent
     assert (tmp_path / "ps.png").exists()
 
 
@@ -111,3 +116,11 @@ def test_a_replaced_output_keeps_its_mode_and_no_temporary_file_remains(tmp_path
     atomic_write(out, "new\n")
     assert out.read_text() == "new\n" and (out.stat().st_mode & 0o777) == 0o600
     assert [p.name for p in tmp_path.iterdir()] == ["private.csv"]
+
+
+def test_version_names_the_package_and_its_solver_stack():
+    out = subprocess.run([sys.executable, "-m", "bcvt_jax", "--version"], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0
+    assert out.stdout.startswith(f"bcvt-jax {bcvt_jax.__version__} (jax ")
+    assert "diffrax" in out.stdout and "Python" in out.stdout

@@ -76,10 +76,13 @@ def test_objective_gradient_matches_finite_differences():
 
 
 def test_cli_design_then_kinematics(tmp_path):
-    target = _target(KNOWN)
+    """A known design's pseudo-static table, as `bcvt pseudostatic` writes it, is the
+    target; the design found for it is a parameter file the other commands read."""
+    known = tmp_path / "known.toml"
+    bcvt.save_params(known, KNOWN)
     curve = tmp_path / "curve.csv"
-    np.savetxt(curve, np.column_stack([target.rpm, target.brake_torque, target.speed_ratio]),
-               delimiter=",", header="rpm,brake_torque,speed_ratio", comments="")
+    assert main(["pseudostatic", "--params", str(known), "--torque", "0,1,2.5,4,5,7",
+                 "--out", str(curve), "--no-figure"]) == 0
     out = tmp_path / "design.toml"
     assert main(["design", "--target", str(curve), "--model", "pseudostatic",
                  "--out", str(out)]) == 0

@@ -143,6 +143,13 @@ def test_energy_balance_over_a_steady_cycle(grid, point):
 
     assert crank > 0
     assert crank == pytest.approx(losses + stored(-1) - stored(0), rel=0.01)
+    # the table's power columns are these cycle integrals over the period
+    period = c.t[-1] - c.t[0]
+    brake = trap(c.brake_torque * c.wo)
+    assert _at(grid, "input_power", *point) == pytest.approx(crank / period, rel=1e-5)
+    assert _at(grid, "output_power", *point) == pytest.approx(brake / period, rel=1e-5,
+                                                             abs=1e-9)
+    assert _at(grid, "efficiency", *point) == pytest.approx(brake / crank, rel=1e-5, abs=1e-9)
 
 
 def test_low_speed_approaches_pseudo_static():

@@ -86,7 +86,7 @@ def test_cli_synth_writes_raw_and_processed(tmp_path, capsys, monkeypatch):
     assert "SYNTHETIC" in raw.read_text().splitlines()[0]
     with warnings.catch_warnings():
         warnings.simplefilter("error", RigLogWarning)
-        log = read_log(raw)
+        log = read_log(raw, rig=RigCalibration())  # synth's calibration: the defaults
         csv = read_log(tmp_path / "cycles_250rpm_5Nm.csv")
     assert log.n_cycles == csv.n_cycles == 2
     assert log.rpm == pytest.approx(250.0, rel=0.01)

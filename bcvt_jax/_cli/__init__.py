@@ -14,8 +14,8 @@ import os
 import sys
 import warnings
 
-SUBCOMMANDS = ("kinematics", "pseudostatic", "simulate", "process", "synth", "fit", "design",
-               "sweep")
+SUBCOMMANDS = ("kinematics", "pseudostatic", "simulate", "process", "synth", "fit", "compare",
+               "design", "sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -23,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="bcvt",
         description="Beale CVT simulator and design optimizer (bcvt-jax).",
     )
+    parser.add_argument("--version", action="version", version=_version())
     parser.add_argument(
         "--no-cache", action="store_true",
         help="do not use the persistent compilation cache (also: BCVT_NO_CACHE=1)",
@@ -31,6 +32,17 @@ def build_parser() -> argparse.ArgumentParser:
     for name in SUBCOMMANDS:
         importlib.import_module(f"{__name__}.{name}").add_parser(sub)
     return parser
+
+
+def _version() -> str:
+    """``bcvt-jax X (jax Y, diffrax Z, Python W)``: what a bug report needs."""
+    import platform
+    from importlib.metadata import version
+
+    from .. import __version__
+
+    return (f"bcvt-jax {__version__} (jax {version('jax')}, diffrax {version('diffrax')}, "
+            f"Python {platform.python_version()})")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -92,7 +92,7 @@ def plan_outputs(args: argparse.Namespace) -> None:
         outs.append(check_figure(fig))
     if getattr(args, "plot", None) is not None:
         outs.append(check_figure(plot_path(args)))
-    ins = [getattr(args, k, None) for k in ("params", "target", "log", "params_grid")]
+    ins = [getattr(args, k, None) for k in ("params", "target", "log", "params_grid", "points")]
     ins += list(getattr(args, "logs", None) or [])
     ins = {Path(p).resolve() for p in ins if p}
     seen: dict[Path, Path] = {}

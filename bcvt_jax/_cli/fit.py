@@ -49,7 +49,7 @@ def run(args) -> None:
     )
 
     start, tables = read_parameter_file(args.params) if args.params else (Params(), {})
-    rig = rig_calibration(tables.get("rig"))
+    rig = rig_calibration(tables["rig"]) if "rig" in tables else None  # None: warned per raw log
     _common.require(args.starts >= 1, "--starts must be at least 1")
     _common.require(2 <= args.points <= 10_000, f"--points must be 2 .. 10000, got {args.points}")
     _common.require(args.max_steps >= 1, "--max-steps must be at least 1")
@@ -84,5 +84,5 @@ def run(args) -> None:
     fig_path = _common.figure_path(args)
     if fig_path:
         data = prepare_logs(logs, window=args.window, n_points=args.points)
-        _common.save_figure(fit_figure(data, result.model), fig_path)
+        _common.save_figure(fit_figure(data, result.model, fit=result), fig_path)
         print(f"wrote {fig_path}")

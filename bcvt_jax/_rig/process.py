@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,14 @@ import numpy as np
 from .._errors import LogFormatError
 from .._io import atomic_write, load_numbers
 from .._model.params import Params
-from .read import RawTraces, RigCalibration, _warn, decode_raw, read_raw
+from .read import (
+    CalibrationWarning,
+    RawTraces,
+    RigCalibration,
+    _warn,
+    decode_raw,
+    read_raw,
+)
 from .signal import fft_lowpass, savgol_derivative
 
 PROCESSED_COLUMNS = ("t", "theta2", "theta4", "theta_out", "link_force", "output_torque")
@@ -350,6 +358,12 @@ def is_processed(path: str | os.PathLike) -> bool:
     return len(head) == 2 and all(ln.count(b",") >= 5 and b"\t" not in ln for ln in head)
 
 
+def _defaults_text() -> str:
+    d = RigCalibration()
+    return (f"crank_index_angle = {d.crank_index_angle:g} deg, sprag_index_angle = "
+            f"{d.sprag_index_angle:g} deg")
+
+
 def read_log(path: str | os.PathLike, *, rig: RigCalibration | None = None,
              params: Params | None = None, points_per_rev: int = 500,
              lowpass: float | None = 20.0, savgol_window: int = 25, savgol_order: int = 3,
@@ -371,6 +385,12 @@ def read_log(path: str | os.PathLike, *, rig: RigCalibration | None = None,
         return _read_processed(path, points_per_rev=points_per_rev, savgol_window=savgol_window,
                                savgol_order=savgol_order, rpm=rpm, brake_torque=brake_torque)
     data, messages = read_raw(path)
+    if rig is None:
+        warnings.warn(
+            f"{path.name}: no [rig] table, so the default rig calibration is used "
+            f"({_defaults_text()}); the angles are right only if these are the rig's "
+            "own: give its [rig] table in the --params file (docs/formats.md)",
+            CalibrationWarning, stacklevel=2)
     tr = decode_raw(data, rig=rig, params=params, name=path.name)
     tr = dataclasses.replace(tr, warnings=messages + tr.warnings)
     return process_traces(tr, points_per_rev=points_per_rev, lowpass=lowpass,

@@ -57,6 +57,10 @@ class RigLogWarning(BcvtWarning):
     """A fault in a rig log that was worked around (counts in the message)."""
 
 
+class CalibrationWarning(BcvtWarning):
+    """A raw rig log decoded with the default rig calibration (no ``[rig]`` table)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class RigCalibration:
     """Rig calibration constants, the ``[rig]`` table of a parameter file.
@@ -114,15 +118,19 @@ def rig_calibration(table: Mapping[str, Any] | None = None) -> RigCalibration:
     return RigCalibration(**values)
 
 
-def load_rig(path: str | os.PathLike | None) -> tuple[Params, RigCalibration]:
-    """Parameters and rig calibration of a parameter file (``None``: defaults)."""
+def load_rig(path: str | os.PathLike | None) -> tuple[Params, RigCalibration | None]:
+    """Parameters and rig calibration of a parameter file: ``(Params(), None)``
+    without a file, the calibration None where the file has no ``[rig]`` table
+    (raw logs read with None are decoded with the defaults, and warned of)."""
     from .._model.params import read_parameter_file
 
     if path is None:
-        return Params(), RigCalibration()
+        return Params(), None
     p, tables = read_parameter_file(path)
+    if "rig" not in tables:
+        return p, None
     try:
-        return p, rig_calibration(tables.get("rig"))
+        return p, rig_calibration(tables["rig"])
     except ParameterError as e:
         raise ParameterError(f"{Path(path).name}: {e}") from None
 
