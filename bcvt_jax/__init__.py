@@ -34,6 +34,7 @@ from ._errors import SolverError as SolverError  # noqa: E402
 from ._io import atomic_write as atomic_write  # noqa: E402
 from ._io import write_csv as write_csv  # noqa: E402
 from ._model.dynamics import Drive as Drive  # noqa: E402
+from ._model.dynamics import housing_resonances as housing_resonances  # noqa: E402
 from ._model.kinematics import Extremes as Extremes  # noqa: E402
 from ._model.kinematics import FourBar as FourBar  # noqa: E402
 from ._model.kinematics import coupler_angle as coupler_angle  # noqa: E402
@@ -120,6 +121,7 @@ _PLOTS = (
     "pseudostatic_figure",
     "save_figure",
     "simulate_figure",
+    "sweep_figure",
     "trace_figure",
 )
 

@@ -75,31 +75,43 @@ def pseudostatic_figure(torque, ratio, *, labels=None):
     return fig
 
 
-def design_figure(target, achieved, design: Params, reference: Params):
-    """Target vs achieved speed ratio (per input speed), and the new linkage
-    drawn beside the reference (seed) linkage at their bottom toggles."""
+def design_figure(target, achieved, design: Params, reference: Params, *, curve=None):
+    """Target and achieved speed ratio against brake torque per input speed, and the
+    new linkage drawn beside the reference (seed) linkage at their two toggles.
+
+    ``curve``: ``(rpm, brake_torque, speed_ratio)`` of the design on a fine torque
+    grid, drawn as its curve; without it the achieved points are joined."""
     rpm = np.asarray(target.rpm)
     torque = np.asarray(target.brake_torque)
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.4))
     for j, speed in enumerate(np.unique(rpm)):
         sel = rpm == speed
         order = np.argsort(torque[sel])
         ax0.plot(torque[sel][order], np.asarray(target.speed_ratio)[sel][order], "o",
-                 color=f"C{j}", mfc="none", label=f"target {speed:.0f} rpm")
-        ax0.plot(torque[sel][order], np.asarray(achieved)[sel][order], "-", color=f"C{j}",
-                 label=f"design {speed:.0f} rpm")
+                 color=f"C{j}", mfc="none", ms=7, label=f"target {speed:.0f} rpm")
+        if curve is not None:
+            c_rpm, c_t, c_ratio = map(np.asarray, curve)
+            on = c_rpm == speed
+            ax0.plot(c_t[on], c_ratio[on], "-", color=f"C{j}", label=f"design {speed:.0f} rpm")
+            ax0.plot(torque[sel][order], np.asarray(achieved)[sel][order], "x", ms=5,
+                     color=f"C{j}")
+        else:
+            ax0.plot(torque[sel][order], np.asarray(achieved)[sel][order], "x-", ms=5,
+                     color=f"C{j}", label=f"design {speed:.0f} rpm")
     ax0.set_xlabel("brake torque [N m]")
     ax0.set_ylabel("speed ratio [-]")
-    ax0.set_title("target (circles) and achieved (lines)")
+    ax0.set_title("target (circles) and the design (curve; crosses at the target's points)",
+                  fontsize=9)
     ax0.grid(alpha=0.3)
     ax0.legend(fontsize=7)
     for p, color, label in [(reference, "0.6", "reference"), (design, "C3", "design")]:
         ext = rocker_extremes(p)
         for k, th2 in enumerate((ext.th2_bottom, ext.th2_top)):
-            draw_linkage(ax1, p, np.degrees(float(th2)), color=color,
-                         label=label if k == 0 else None, alpha=1.0 if k == 0 else 0.5)
-    ax1.set_title("linkages at their two toggle positions")
-    ax1.legend(fontsize=8)
+            where = "bottom toggle (rocker at one end of its swing)" if k == 0 else "top toggle"
+            draw_linkage(ax1, p, np.degrees(float(th2)), color=color, label=f"{label}, {where}",
+                         alpha=1.0 if k == 0 else 0.4)
+    ax1.set_title("linkages at their two toggle positions (faint: top toggle)", fontsize=9)
+    ax1.legend(fontsize=7)
     fig.tight_layout()
     return fig
 
@@ -163,48 +175,49 @@ def fit_figure(data, model, *, max_logs: int = 6, fit=None):
         ("output angle [deg]", np.asarray(data.theta_out), tho, 180 / np.pi),
         ("housing angle [deg]", np.asarray(data.theta4), ths, 180 / np.pi),
     ]
-    fig = plt.figure(figsize=(12, 2.9 * n + 3.6))
-    grid = fig.add_gridspec(2 * n + 1, 3, height_ratios=[2, 1] * n + [3.2], hspace=0.15)
+    fig = plt.figure(figsize=(12, 3.3 * n + 4.0))
+    outer = fig.add_gridspec(n + 1, 1, height_ratios=[1] * n + [1.25], hspace=0.42)
     x_label = "time in cycle [s]" if data.window == "steady" else "time [s]"
-    pick = np.asarray(data.pick)
     for i in range(n):
         ts = np.asarray(data.ts[i])
         title = (f"{data.names[i]}: {float(data.rpm[i]):.0f} rpm, "
                  f"{float(data.brake_torque[i]):.2f} N m")
+        inner = outer[i].subgridspec(2, 3, height_ratios=[2, 1], hspace=0.06, wspace=0.3)
         for k, (label, meas, sim, unit) in enumerate(channels):
-            ax = fig.add_subplot(grid[2 * i, k])
-            res = fig.add_subplot(grid[2 * i + 1, k], sharex=ax)
-            ax.plot(ts, meas[i] * unit, ".", ms=2, color="0.3", label="measured")
-            ax.plot(ts, sim[i] * unit, "-", color="C3", lw=1.2, label="fitted model")
-            if len(pick):
-                ax.plot(ts[pick], meas[i][pick] * unit, "o", ms=2.5, mfc="none", color="C0",
-                        label="fitted samples")
-            res.plot(ts, (meas[i] - sim[i]) * unit, "-", color="C0", lw=0.8)
-            res.axhline(0, color="0.5", lw=0.8)
+            ax = fig.add_subplot(inner[0, k])
+            res = fig.add_subplot(inner[1, k], sharex=ax)
+            ax.plot(ts, meas[i] * unit, ".", ms=1.5, color="0.55", label="measured")
+            ax.plot(ts, sim[i] * unit, "-", color="C3", lw=1.0, label="fitted model", zorder=3)
+            res.plot(ts, (meas[i] - sim[i]) * unit, "-", color="C0", lw=0.6)
+            res.axhline(0, color="0.3", lw=0.8)
             ax.set_ylabel(label, fontsize=8)
-            res.set_ylabel("meas - model", fontsize=7)
+            res.set_ylabel("meas − model", fontsize=7)
             ax.set_title(title, fontsize=8)
             ax.tick_params(labelbottom=False, labelsize=7)
             res.tick_params(labelsize=7)
             for a in (ax, res):
                 a.grid(alpha=0.3)
             if i == 0 and k == 0:
-                ax.legend(fontsize=7)
-            if i == n - 1:
-                res.set_xlabel(x_label, fontsize=8)
+                ax.legend(fontsize=7, markerscale=4)
+            res.set_xlabel(x_label, fontsize=7)
+    bottom = outer[n].subgridspec(1, 3, wspace=0.35)
     measured = np.asarray(data.speed_ratio)
     if data.window == "steady":
-        _ratio_against_rpm(fig.add_subplot(grid[2 * n, 0]), data.rpm, data.brake_torque,
+        _ratio_against_rpm(fig.add_subplot(bottom[0, 0]), data.rpm, data.brake_torque,
                            measured, ratio, "fitted model")
-        _parity(fig.add_subplot(grid[2 * n, 1]), measured, ratio)
+        _parity(fig.add_subplot(bottom[0, 1]), measured, ratio, tolerance=0.01,
+                labels=[f"{float(r):.0f} rpm, {float(t):.1f} N m"
+                        for r, t in zip(data.rpm, data.brake_torque)])
     if fit is not None and len(fit.free) > 1:
-        ax = fig.add_subplot(grid[2 * n, 2])
+        ax = fig.add_subplot(bottom[0, 2])
         free = list(fit.free)
-        c = np.asarray(fit.correlation, dtype=float)
+        c = np.array(fit.correlation, dtype=float)
+        np.fill_diagonal(c, np.nan)  # 1 by definition
         im = ax.imshow(np.nan_to_num(c), vmin=-1, vmax=1, cmap="RdBu_r")
         for (a, b), v in np.ndenumerate(c):
-            ax.text(b, a, "-" if np.isnan(v) else f"{v:+.2f}", ha="center", va="center",
-                    fontsize=7, color="w" if abs(np.nan_to_num(v)) > 0.95 else "k")
+            text = "" if a == b else "–" if np.isnan(v) else f"{v:+.2f}"
+            ax.text(b, a, text, ha="center", va="center", fontsize=7,
+                    color="w" if abs(np.nan_to_num(v)) > 0.95 else "k")
         ax.set_xticks(range(len(free)), free, rotation=30, fontsize=7, ha="right")
         ax.set_yticks(range(len(free)), free, fontsize=7)
         title = "correlations of the fitted values (|r| > 0.95: white)"
@@ -212,7 +225,7 @@ def fit_figure(data, model, *, max_logs: int = 6, fit=None):
             title += f"\nnot determined by these logs: {', '.join(fit.unidentifiable)}"
         ax.set_title(title, fontsize=8)
         fig.colorbar(im, ax=ax, shrink=0.8)
-    fig.subplots_adjust(left=0.06, right=0.98, top=0.98, bottom=0.05, wspace=0.3)
+    fig.subplots_adjust(left=0.06, right=0.98, top=0.98, bottom=0.04)
     return fig
 
 
@@ -254,18 +267,120 @@ def compare_figure(cmp, *, tolerance: float = 0.01, worst: int = 2):
     return fig
 
 
-def simulate_figure(rpm, brake_torque, speed_ratio):
-    """Settled speed ratio against input speed, one line per brake torque."""
+def sweep_figure(result, *, max_points: int = 6):
+    """A sweep (:class:`~bcvt_jax.SweepResult`) over one or two varied parameters:
+    with one, speed ratio against it, a line per operating point; with two, a map of
+    the speed ratio over both, a panel per operating point (at most ``max_points``).
+    Unsettled points (period-2 or not settled) are crossed; failed ones left blank."""
+    d = result.designs
+    names, values = list(d.names), np.asarray(d.values)
+    ratio, settled = np.asarray(result.speed_ratio), np.asarray(result.settled)
+    m = min(ratio.shape[1], max_points)
+    point = [(f"{r:g} rpm, " if r > 0 else "") + f"{t:g} N m"
+             for r, t in zip(result.rpm, result.brake_torque)]
+    more = (f" (first {m} of {ratio.shape[1]} operating points)"
+            if ratio.shape[1] > m else "")
+    if len(names) == 1:
+        x = values[:, 0]
+        order = np.argsort(x)
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        for j in range(m):
+            ax.plot(x[order], ratio[order, j], "o-", ms=4, color=f"C{j}", label=point[j])
+            bad = order[~settled[order, j] & np.isfinite(ratio[order, j])]
+            ax.plot(x[bad], ratio[bad, j], "x", ms=9, color="k")
+        ax.plot([], [], "x", color="k", ms=9, label="not settled")
+        ax.set_xlabel(_axis_label(names[0]))
+        ax.set_ylabel("speed ratio [-]")
+        ax.set_title(f"{result.model} sweep over {names[0]}{more}", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, title="operating point", title_fontsize=7)
+        fig.tight_layout()
+        return fig
+    xs, ys = (np.unique(values[:, k]) for k in (0, 1))
+    cols = min(m, 3)
+    rows = -(-m // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.9 * rows), squeeze=False)
+    grid = len(xs) * len(ys) == len(values)
+    for j, ax in enumerate(axes.flat):
+        if j >= m:
+            ax.set_visible(False)
+            continue
+        if grid:  # a cartesian grid (--grid): a map
+            z = np.full((len(ys), len(xs)), np.nan)
+            ix, iy = np.searchsorted(xs, values[:, 0]), np.searchsorted(ys, values[:, 1])
+            z[iy, ix] = ratio[:, j]
+            im = ax.pcolormesh(xs, ys, z, shading="nearest", cmap="viridis")
+            if len(xs) > 1 and len(ys) > 1 and np.isfinite(z).sum() > 3:
+                cs = ax.contour(xs, ys, z, levels=6, colors="w", linewidths=0.6)
+                ax.clabel(cs, fontsize=6, fmt="%.3g")
+        else:  # designs from a table: scattered
+            im = ax.scatter(values[:, 0], values[:, 1], c=ratio[:, j], cmap="viridis", s=30)
+        bad = ~settled[:, j] & np.isfinite(ratio[:, j])
+        ax.plot(values[bad, 0], values[bad, 1], "x", color="r", ms=7,
+                label="not settled" if bad.any() else None)
+        fig.colorbar(im, ax=ax, label="speed ratio [-]")
+        ax.locator_params(axis="x", nbins=5)
+        ax.set_xlabel(_axis_label(names[0]), fontsize=8)
+        ax.set_ylabel(_axis_label(names[1]), fontsize=8)
+        ax.set_title(point[j], fontsize=9)
+        if bad.any():
+            ax.legend(fontsize=7)
+    fig.suptitle(f"{result.model} sweep: speed ratio over {names[0]} and {names[1]}{more}",
+                 fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _axis_label(name: str) -> str:
+    """A parameter name with its unit (docs/model.md)."""
+    from ._model.params import UNITS
+
+    unit = UNITS.get(name)
+    return f"{name} [{unit}]" if unit else name
+
+
+def simulate_figure(rpm, brake_torque, speed_ratio, *, settled=None, window_speed_ratio=None,
+                    params: Params | None = None):
+    """Settled speed ratio against input speed, one line per brake torque.
+
+    ``settled`` (0/1 per point) crosses the points with no stable period-1 orbit
+    (the rig shows a period-2 or unsettled response there); ``window_speed_ratio``
+    adds the ratio over the last cycle of the run from rest (dashed: what a short
+    test shows before the spring settles); ``params`` marks the crank speeds where
+    a harmonic of the crank frequency meets the free housing's resonance
+    (:func:`housing_resonances`), which is where the unloaded ratio jumps."""
     rpm, brake_torque, speed_ratio = map(np.asarray, (rpm, brake_torque, speed_ratio))
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for tb in np.unique(brake_torque):
+    fig, ax = plt.subplots(figsize=(7, 4.6))
+    for j, tb in enumerate(np.unique(brake_torque)):
         m = brake_torque == tb
-        ax.plot(rpm[m], speed_ratio[m], "o-", label=f"{tb:g} N m")
+        order = np.argsort(rpm[m])
+        r, y = rpm[m][order], speed_ratio[m][order]
+        ax.plot(r, y, "o-", color=f"C{j}", ms=4, label=f"{tb:g} N m")
+        if window_speed_ratio is not None:
+            ax.plot(r, np.asarray(window_speed_ratio)[m][order], "--", color=f"C{j}", lw=1,
+                    alpha=0.8)
+        if settled is not None:
+            bad = np.asarray(settled)[m][order] == 0
+            ax.plot(r[bad], y[bad], "x", color="k", ms=9, mew=1.5)
+    if settled is not None and np.any(np.asarray(settled) == 0):
+        ax.plot([], [], "x", color="k", ms=9, mew=1.5, label="not settled (period-2 or\n"
+                "unsettled: no stable period-1 orbit)")
+    if window_speed_ratio is not None:
+        ax.plot([], [], "--", color="0.3", lw=1, label="last cycle of the run from rest")
+    if params is not None:
+        from ._model.dynamics import housing_resonances
+
+        for n, r in housing_resonances(params, rpm):
+            ax.axvline(r, color="0.5", lw=0.8, ls=":")
+            ax.annotate(f"{n}× crank = housing\nresonance ({r:.0f} rpm)", (r, 1.0),
+                        xycoords=("data", "axes fraction"), fontsize=6, ha="right",
+                        va="top", rotation=90, color="0.35")
     ax.set_xlabel("input speed [rpm]")
     ax.set_ylabel("speed ratio (output / input) [-]")
     ax.set_title("Steady-state speed ratio")
-    ax.legend(title="brake torque")
+    ax.legend(title="brake torque", fontsize=7, title_fontsize=7)
     ax.grid(alpha=0.3)
+    fig.tight_layout()
     return fig
 
 

@@ -31,7 +31,7 @@ def _table(path):
 
 def test_true_parameters_meet_every_log_at_the_run_sheet_points(tmp_path, capsys):
     out = tmp_path / "cmp.csv"
-    assert main(["compare", *FILES, "--params", TRUE, "--points", f"{LOGS}/campaign.csv",
+    assert main(["compare", *FILES, "--params", TRUE, "--run-sheet", f"{LOGS}/campaign.csv",
                  "--out", str(out)]) == 0
     assert "8 of 8 logs within 1 % in speed ratio" in capsys.readouterr().out
     assert out.read_text().startswith(
@@ -67,7 +67,7 @@ def test_model_ratio_is_the_settled_ratio_and_misses_are_explained(capsys):
 
 def test_seed_parameters_miss_the_unloaded_logs(tmp_path, capsys):
     out = tmp_path / "seed.csv"
-    assert main(["compare", *FILES[1:3], "--params", f"{LOGS}/../seed.toml", "--points",
+    assert main(["compare", *FILES[1:3], "--params", f"{LOGS}/../seed.toml", "--run-sheet",
                  f"{LOGS}/campaign.csv", "--out", str(out), "--no-figure"]) == 0
     text = capsys.readouterr().out
     rel = [float(r["relative_difference"]) for r in _table(out)]
@@ -96,6 +96,6 @@ def test_raw_logs_without_calibration_are_warned_of(tmp_path, capsys):
 def test_bad_run_sheet_is_one_line(tmp_path, capsys, table, message):
     sheet = tmp_path / "sheet.csv"
     sheet.write_text(table)
-    assert main(["compare", FILES[0], "--points", str(sheet), "--no-figure"]) == 2
+    assert main(["compare", FILES[0], "--run-sheet", str(sheet), "--no-figure"]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1

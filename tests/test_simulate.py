@@ -15,6 +15,7 @@ import pytest
 from reference.differences import derivative_and_differences
 from reference.hard_switching import simulate_hard
 
+import bcvt_jax
 import bcvt_jax._cli as cli
 from bcvt_jax import Params, SolverError, rocker_extremes, run_trace, simulate, steady_trace
 from bcvt_jax._model.dynamics import clevis, make_drive
@@ -209,7 +210,11 @@ def test_cli_writes_table_plot_and_trace(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(cli, "SUBCOMMANDS", ("simulate",))  # other subcommands live elsewhere
     out = tmp_path / "table.csv"
     assert cli.main(["simulate", "--rpm", "60,200", "--torque", "0", "--out", str(out),
-                     "--plot", "--trace", "200,0"]) == 0
+                     "--plot", "--plot-window", "--trace", "200,0"]) == 0
+    # sqrt(24.07 / 0.004371) = 74.2 rad/s: the 3rd to 6th crank harmonics in 60-200 rpm
+    assert "resonates at 11.8 Hz" in capsys.readouterr().out
+    assert [round(r) for _, r in bcvt_jax.housing_resonances(Params(), [60, 800])] == [
+        709, 354, 236, 177, 142, 118]
     rows = out.read_text().splitlines()
     assert rows[0].startswith("rpm,brake_torque,speed_ratio,")
     table = np.loadtxt(out, delimiter=",", skiprows=1)

@@ -233,6 +233,14 @@ def test_cli_grid_writes_table(tmp_path, capsys):
     assert data[3, 4] == 2.5
     np.testing.assert_allclose(data[3, 5], float(bj.pseudostatic_speed_ratio(p, 2.5)),
                                rtol=1e-9)
+    assert out.with_suffix(".png").stat().st_size > 20_000  # the map, a panel per point
+    # three varied parameters: no map to draw, so the default figure is left out ...
+    three = ["sweep", "--grid", "r2=0.03", "--grid", "k_spring=20", "--grid", "r3=0.178",
+             "--model", "pseudostatic", "--no-progress", "--out", str(tmp_path / "3.csv")]
+    assert main(three) == 0 and not (tmp_path / "3.png").exists()
+    # ... and one asked for is refused before anything runs
+    assert main(three + ["--figure", str(tmp_path / "f.png")]) == 2
+    assert "--figure draws one or two varied parameters" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("args, match", [

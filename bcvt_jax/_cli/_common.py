@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import BcvtError, Params, load_params, write_csv  # noqa: F401  (write_csv: for subcommands)
+from .. import PARAMETER_NAMES, BcvtError, Params, load_params, write_csv  # noqa: F401
 
 #: Most values one list or range on the command line may give.
 MAX_VALUES = 10_000
@@ -47,7 +47,10 @@ def number_list(text: str) -> np.ndarray:
 def add_params_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--params", metavar="FILE.toml", default=None,
-        help="parameter file (TOML, [params] table); missing keys take the seed defaults",
+        help="parameter file (TOML, [params] table; SI units; keys: "
+             + ", ".join(PARAMETER_NAMES) + "; a tabulated spring gives both spring_deflection "
+             "[rad] and spring_torque [N m] as lists, see docs/model.md section 4); missing "
+             "keys take the seed defaults",
     )
 
 
@@ -92,7 +95,7 @@ def plan_outputs(args: argparse.Namespace) -> None:
         outs.append(check_figure(fig))
     if getattr(args, "plot", None) is not None:
         outs.append(check_figure(plot_path(args)))
-    ins = [getattr(args, k, None) for k in ("params", "target", "log", "params_grid", "points")]
+    ins = [getattr(args, k, None) for k in ("params", "target", "log", "params_grid", "run_sheet")]
     ins += list(getattr(args, "logs", None) or [])
     ins = {Path(p).resolve() for p in ins if p}
     seen: dict[Path, Path] = {}

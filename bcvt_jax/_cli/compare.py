@@ -23,7 +23,7 @@ COLUMNS = [
     ("ratio_per_torque", "the model's d(speed ratio)/d(brake torque) there [1/(N m)]"),
     ("torque_offset", "brake-torque change that would make the model meet the log [N m]"),
 ]
-#: Table columns that may name the log a row of --points is for.
+#: Table columns that may name the log a row of --run-sheet is for.
 NAME_COLUMNS = ("log", "processed", "raw")
 
 
@@ -45,7 +45,7 @@ def add_parser(sub) -> None:
     p.add_argument("--torque-uncertainty", type=float, default=0.05, metavar="NM",
                    help="how far the brake torque read from a log may be off [N m] (default "
                         "0.05): a miss that a torque change this small explains is named")
-    p.add_argument("--points", metavar="TABLE.csv",
+    p.add_argument("--run-sheet", metavar="TABLE.csv",
                    help="operating points from the rig's run sheet instead of those read "
                         "from the logs: a CSV with columns rpm, brake_torque and the log's "
                         "file name in a column log, processed or raw (as data/logs/"
@@ -61,7 +61,7 @@ def run(args) -> None:
     _common.require(args.torque_uncertainty >= 0, "--torque-uncertainty must not be negative")
     params, tables = read_parameter_file(args.params) if args.params else (Params(), {})
     rig = rig_calibration(tables["rig"]) if "rig" in tables else None  # None: warned per raw log
-    points = _points(args.points) if args.points else {}
+    points = _points(args.run_sheet) if args.run_sheet else {}
     logs = [read_log(path, rig=rig, params=params, **points.get(Path(path).name, {}))
             for path in args.logs]
     print(f"compare: the model with {args.params or 'the seed parameters'} on "
@@ -107,23 +107,23 @@ def _points(path) -> dict[str, dict[str, float]]:
     try:
         rows = list(csv.DictReader(io.StringIO(Path(path).read_text(encoding="utf-8"))))
     except FileNotFoundError:
-        raise BcvtError(f"--points table {path!r} not found") from None
+        raise BcvtError(f"--run-sheet table {path!r} not found") from None
     except UnicodeDecodeError:
-        raise BcvtError(f"--points table {path!r} is not UTF-8 text") from None
+        raise BcvtError(f"--run-sheet table {path!r} is not UTF-8 text") from None
     header = list(rows[0]) if rows else []
     names = [c for c in NAME_COLUMNS if c in header]
     if not rows or "rpm" not in header or "brake_torque" not in header or not names:
-        raise BcvtError(f"--points {path!r}: needs a header with rpm, brake_torque and one of "
-                        f"{', '.join(NAME_COLUMNS)}, and rows under it")
+        raise BcvtError(f"--run-sheet {path!r}: needs a header with rpm, brake_torque and one "
+                        f"of {', '.join(NAME_COLUMNS)}, and rows under it")
     out = {}
     for k, row in enumerate(rows, start=2):
         try:
             point = {"rpm": float(row["rpm"]), "brake_torque": float(row["brake_torque"])}
         except (TypeError, ValueError):
-            raise BcvtError(f"--points {path!r}: row {k}: rpm and brake_torque must be "
+            raise BcvtError(f"--run-sheet {path!r}: row {k}: rpm and brake_torque must be "
                             "numbers") from None
         if not (np.isfinite(point["rpm"]) and point["rpm"] > 0 and point["brake_torque"] >= 0):
-            raise BcvtError(f"--points {path!r}: row {k}: rpm must be > 0 and brake_torque "
+            raise BcvtError(f"--run-sheet {path!r}: row {k}: rpm must be > 0 and brake_torque "
                             ">= 0")
         for c in names:
             if row.get(c):

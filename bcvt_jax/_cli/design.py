@@ -90,6 +90,24 @@ def run(args) -> None:
     print(f"wrote {args.out}")
     fig_path = _common.figure_path(args)
     if fig_path:
-        _common.save_figure(design_figure(target, result.achieved, result.params, start),
-                            fig_path)
+        curve = _curve(result.params, target, args.model)
+        _common.save_figure(design_figure(target, result.achieved, result.params, start,
+                                          curve=curve), fig_path)
         print(f"wrote {fig_path}")
+
+
+def _curve(p, target, model: str, n: int = 25):
+    """The design's speed ratio over the target's torque range, per target rpm."""
+    import numpy as np
+
+    from .. import pseudostatic_speed_ratio, steady_speed_ratio
+
+    rpm = np.unique(np.asarray(target.rpm))
+    t = np.asarray(target.brake_torque)
+    torque = np.linspace(t.min(), t.max(), n)
+    rr, tt = (a.reshape(-1) for a in np.meshgrid(rpm, torque, indexing="ij"))
+    if model == "pseudostatic":
+        ratio = np.asarray(pseudostatic_speed_ratio(p, tt))
+    else:  # a point that fails leaves a gap in the curve, not the figure
+        ratio = np.asarray(steady_speed_ratio(p, rr, tt, throw=False))
+    return rr, tt, ratio

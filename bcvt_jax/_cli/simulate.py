@@ -76,6 +76,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--plot", metavar="FILE.png", nargs="?", const="",
                    help="plot speed ratio vs input speed per brake torque "
                         "(default file: --out with .png)")
+    p.add_argument("--plot-window", action="store_true",
+                   help="with --plot, also draw window_speed_ratio (the run from rest over "
+                        "--duration) dashed beside the settled ratio")
     p.add_argument("--trace", metavar="RPM,TORQUE", type=_point,
                    help="also write time traces of this point over 3 steady cycles: "
                         "a processed-log CSV (t,theta2,theta4,theta_out,link_force,"
@@ -119,16 +122,35 @@ def run(args: argparse.Namespace) -> None:
     if unsettled.any():
         print(f"note: {int(unsettled.sum())} point(s) have no stable period-1 orbit "
               "(settled = 0): the response there is period-2 or not settled")
+    _resonance_note(p, rpm)
     if args.plot is not None:
-        _plot(rows, plot_path(args))
+        _plot(rows, plot_path(args), p, window=args.plot_window)
     if args.trace:
         _trace(p, args.trace, args.out)
 
 
-def _plot(rows, path: Path) -> None:
+def _resonance_note(p, rpm) -> None:
+    """Say where the grid crosses a resonance of the housing on its spring, which is
+    where the unloaded speed ratio jumps (docs/model.md)."""
+    from .. import housing_resonances
+
+    found = housing_resonances(p, rpm)
+    if found and rpm.size > 1:
+        w_n = float(np.sqrt(p.k_spring / p.J_sprag))
+        at = ", ".join(f"{n}x at {r:.0f} rpm" for n, r in found)
+        print(f"note: the housing on its spring resonates at {w_n / (2 * np.pi):.1f} Hz "
+              f"(sqrt(k_spring / J_sprag)); crank harmonics meet it at {at}: the unloaded "
+              "speed ratio peaks near there")
+
+
+def _plot(rows, path: Path, p, window: bool) -> None:
     from .. import simulate_figure
 
-    save_figure(simulate_figure(rows[:, 0], rows[:, 1], rows[:, 2]), path)
+    col = {c: k for k, (c, _) in enumerate(COLUMNS)}
+    fig = simulate_figure(rows[:, 0], rows[:, 1], rows[:, 2], settled=rows[:, col["settled"]],
+                          window_speed_ratio=rows[:, col["window_speed_ratio"]] if window
+                          else None, params=p)
+    save_figure(fig, path)
     print(f"figure: {path}")
 
 

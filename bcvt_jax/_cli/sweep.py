@@ -18,7 +18,9 @@ def add_parser(sub) -> None:
         "name and one design per row (--params-grid); the other parameters come from "
         "--params. Writes one row per design x point: design, the varied parameters, "
         "rpm, brake_torque, speed_ratio ('nan' where the solver failed), settled (1 for a "
-        "stable steady state, 0 where the response is period-2 or unsettled).",
+        "stable steady state, 0 where the response is period-2 or unsettled). The figure "
+        "draws the speed ratio against one varied parameter, or maps it over two, per "
+        "operating point.",
     )
     _common.add_params_option(p)
     designs = p.add_mutually_exclusive_group(required=True)
@@ -49,6 +51,7 @@ def add_parser(sub) -> None:
     p.add_argument("--process-id", type=int, metavar="I", help="this process, 0..N-1")
     p.add_argument("--out", required=True, metavar="TABLE.csv",
                    help="write the table here (by process 0, whole or not at all)")
+    _common.add_figure_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
@@ -80,6 +83,7 @@ def run(args) -> None:
 
     from .. import validate
 
+    fig_path = _common.figure_path(args)
     base = _common.params_from_args(args)
     if args.units is not None:
         base = validate(base.replace(n_units=args.units))
@@ -94,6 +98,10 @@ def run(args) -> None:
     _common.require(rpm.size > 0 and (args.model != "dynamic" or np.all(rpm > 0)),
                     "--rpm must list crank speeds > 0 rev/min")
     rr, tt = (a.reshape(-1) for a in np.meshgrid(rpm, torque, indexing="ij"))
+    if fig_path is not None and len(designs.names) > 2:
+        _common.require(not args.figure, f"--figure draws one or two varied parameters; this "
+                        f"sweep varies {len(designs.names)} ({', '.join(designs.names)})")
+        fig_path = None  # the default figure is left out: nothing to draw it as
     main = jax.process_index() == 0
     if main:
         print(f"sweep: {designs.size} designs x {rr.size} operating points, {args.model} "
@@ -115,3 +123,8 @@ def run(args) -> None:
             print(f"speed ratio {np.min(result.speed_ratio[ok]):.4g} .. "
                   f"{np.max(result.speed_ratio[ok]):.4g}")
         print(f"wrote {args.out}")
+        if fig_path is not None:
+            from .. import sweep_figure
+
+            _common.save_figure(sweep_figure(result), fig_path)
+            print(f"wrote {fig_path}")

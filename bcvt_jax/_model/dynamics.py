@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from .kinematics import rocker_motion
 from .params import Params
@@ -170,3 +171,16 @@ def to_reduced(p: Params, drive: Drive, y, t):
     ths, ws, _, wo = split_state(p, y)
     th4k, _ = clevis(p, drive, t)
     return jnp.concatenate([th4k - ths, ws, wo[None]])
+
+
+def housing_resonances(p: Params, rpm_range) -> list[tuple[int, float]]:
+    """Crank speeds [rev/min] within ``rpm_range`` where the ``n``-th harmonic of the
+    crank frequency meets the free housing's natural frequency sqrt(k_spring /
+    J_sprag) (clutch released, linear spring): ``[(n, rpm), ...]`` for n = 1..6.
+    The clevis drives the housing through the spring with every harmonic of the
+    crank's turn, so near these speeds its swing, and the unloaded speed ratio, peak
+    (docs/model.md)."""
+    w_n = float(np.sqrt(float(p.k_spring) / float(p.J_sprag)))
+    lo, hi = float(np.min(rpm_range)), float(np.max(rpm_range))
+    found = [(n, 60.0 * w_n / (2 * np.pi * n)) for n in range(1, 7)]
+    return [(n, r) for n, r in found if lo <= r <= hi]
