@@ -69,7 +69,8 @@ def damaged(draw, lines: list[str], sep: str):
     return text
 
 
-def _check(read, path: Path, data: bytes, allowed=(bcvt.RigLogWarning, bcvt.FitWarning)):
+def _check(read, path: Path, data: bytes,
+           allowed=(bcvt.RigLogWarning, bcvt.FitWarning, bcvt.CalibrationWarning)):
     """``read(path)`` returns something whose numbers are finite, or raises a
     BcvtError with a one-line message; any other exception or warning fails."""
     path.write_bytes(data)
@@ -113,7 +114,7 @@ def test_parameter_files(tmp_path_factory, table, extra, junk):
                       if v is not None])
             bcvt.validate(p)
         rig = _check(bcvt.load_rig, path, data)
-        if rig is not None:
+        if rig is not None and rig[1] is not None:  # None: no [rig] table, the defaults
             assert all(math.isfinite(v) for v in vars(rig[1]).values())
 
 

@@ -10,6 +10,9 @@ NOTEBOOKS = sorted((Path(__file__).parents[1] / "notebooks").glob("*.ipynb"))
 # Text some notebooks must print: the walk-through reached its point.
 EXPECT = {
     "05_rig_logs.ipynb": ["3 cycles: 400.00 rpm", "warning:", "error:"],
+    # its check cells assert the numbers its text claims; these lines say they ran
+    "07_rig_day.ipynb": ["checked: fitted drag matches the truth", "checked: fitted model within",
+                         "once the damping is right", "checked: the change raises the loaded"],
 }
 
 
