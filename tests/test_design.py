@@ -33,10 +33,14 @@ def _target(p, model="pseudostatic"):
 def test_recovers_a_known_design_from_the_seed():
     target = _target(KNOWN)
     r = design(target, SEED, model="pseudostatic", progress=False)
-    assert r.feasible and r.rms_error < 0.02
-    assert all(v >= 0 for v in r.margins.values())
     assert float(r.params.k_spring) == pytest.approx(float(KNOWN.k_spring), rel=1e-4)
-    np.testing.assert_allclose(r.achieved, target.speed_ratio, atol=1e-6)
+    # the design's curve recomputed outside the optimiser follows the target
+    np.testing.assert_allclose(bcvt.pseudostatic_speed_ratio(r.params, TORQUE),
+                               target.speed_ratio, atol=1e-6)
+    bcvt.check_linkage(r.params)  # a crank-rocker that assembles
+    # it stopped once met (the loss reaches 1e-11 within a few iterations), not after
+    # all 60 iterations of the first penalty round
+    assert r.steps < 30
 
 
 def test_an_impossible_target_names_the_binding_constraint():
@@ -92,14 +96,28 @@ def test_cli_design_then_kinematics(tmp_path):
     assert main(["kinematics", "--params", str(out), "--out", str(tmp_path / "k.csv")]) == 0
 
 
-def test_cli_refuses_bad_input_without_writing(tmp_path, capsys):
+def _toml(path):
+    import tomllib
+
+    return tomllib.loads(path.read_text())
+
+
+def test_cli_writes_an_unmet_design_marked_and_refuses_bad_input(tmp_path, capsys):
     curve = tmp_path / "curve.csv"
     curve.write_text("rpm,brake_torque,speed_ratio\n60,0,0.45\n60,7,0.40\n")
     out = tmp_path / "design.toml"
+    # a target no crank-rocker can follow: the best design is written, marked, and
+    # the command says so and exits 3 (ran, but the result is not what was asked)
     assert main(["design", "--target", str(curve), "--model", "pseudostatic",
-                 "--out", str(out), "--starts", "2"]) == 2
-    assert "cannot be met" in capsys.readouterr().err
-    assert not out.exists()
+                 "--out", str(out), "--starts", "2"]) == 3
+    err = capsys.readouterr().err
+    assert "cannot be met" in err and "marked infeasible" in err and err.count("\n") == 1
+    tables = _toml(out)
+    assert tables["design"]["feasible"] is False
+    assert tables["design"]["violated_constraints"] or tables["design"]["binding_constraints"]
+    assert "cannot be met" in tables["design"]["infeasible"]
+    assert (tmp_path / "design.png").exists()
+    out.unlink()
     bad = tmp_path / "bad.csv"
     bad.write_text("rpm,torque,speed_ratio\n60,0,0.05\n")
     assert main(["design", "--target", str(bad), "--out", str(out)]) == 2

@@ -1,8 +1,10 @@
 """The ``bcvt`` command line: one entry point, one module per subcommand.
 
 Each subcommand module defines ``add_parser(subparsers)`` and ``run(args)``;
-they stay thin over the library. Any :class:`~bcvt_jax.BcvtError` (or a
-missing file) becomes one line on stderr and exit status 2. The files a command
+they stay thin over the library. ``run`` returns None, or 3 when it wrote its
+outputs but they do not meet what was asked (a design target that cannot be met).
+Any :class:`~bcvt_jax.BcvtError` (or a missing file) becomes one line on stderr
+and exit status 2. The files a command
 writes land together at its end, or none does.
 """
 
@@ -58,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         _enable_compilation_cache(args, command_line=argv is None)
         with outputs_together(), warnings.catch_warnings():
             warnings.showwarning = _one_line(warnings.showwarning)
-            args.run(args)
+            status = args.run(args)  # a command that wrote what it could may return 3
     except BcvtError as e:
         print(f"bcvt: error: {e}", file=sys.stderr)
         return 2
@@ -75,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("bcvt: interrupted", file=sys.stderr)
         return 130
-    return 0
+    return status or 0
 
 
 def _one_line(default):

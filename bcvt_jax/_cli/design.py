@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from . import _common
 
 
@@ -47,12 +49,13 @@ def _constraint_table(base: dict, overrides: list[str]) -> dict:
     return table
 
 
-def run(args) -> None:
+def run(args) -> int | None:
     import matplotlib
 
     matplotlib.use("Agg")
 
     from .. import (
+        RESULTS,
         Constraints,
         Params,
         design,
@@ -74,26 +77,36 @@ def run(args) -> None:
     print(f"design: {len(free)} free parameters ({', '.join(free)}), {target.rpm.size} target "
           f"points, {args.model} model, {args.starts} starts")
     result = design(target, start, free=free, constraints=constraints, model=args.model,
-                    n_starts=args.starts, max_steps=args.max_steps, tolerance=args.tolerance)
+                    n_starts=args.starts, max_steps=args.max_steps, tolerance=args.tolerance,
+                    throw=False)
+    met = bool(result.result == RESULTS.successful)
     summary = {
         "target": str(args.target), "model": args.model, "free": free,
         "rms_error_of_range": result.rms_error, "steps": result.steps,
-        "binding_constraints": list(result.binding),
+        "binding_constraints": list(result.binding), "feasible": met,
     }
+    if not met:  # the best design found, to look at: marked so that no one builds it unread
+        summary["infeasible"] = result.shortfall(args.tolerance)
+        summary["violated_constraints"] = [k for k, v in result.margins.items() if v < 0]
     save_params(args.out, result.params, design=summary,
                 constraints=constraints.__dict__)
     for name in free:
         print(f"  {name:>12} = {float(getattr(result.params, name)):.6g}"
               f"   (start {float(getattr(start, name)):.6g})")
     print(f"RMS error {100 * result.rms_error:.2f} % of the target's range; binding: "
-          f"{', '.join(result.binding) or 'none'}")
-    print(f"wrote {args.out}")
+          f"{', '.join(result.binding) or 'none'}; {result.steps} iterations")
+    print(f"wrote {args.out}" + ("" if met else " (the best design found, marked infeasible)"))
     fig_path = _common.figure_path(args)
     if fig_path:
         curve = _curve(result.params, target, args.model)
         _common.save_figure(design_figure(target, result.achieved, result.params, start,
                                           curve=curve), fig_path)
         print(f"wrote {fig_path}")
+    if not met:
+        print(f"bcvt: error: {result.shortfall(args.tolerance)}; the best design found is in "
+              f"{args.out}, marked infeasible", file=sys.stderr)
+        return 3
+    return None
 
 
 def _curve(p, target, model: str, n: int = 25):

@@ -175,7 +175,9 @@ class DesignResult(eqx.Module):
         margins: constraint margins (>= 0 holds), by constraint name.
         binding: names of constraints that are active (margin below 1 %).
         feasible: every constraint holds.
-        steps: solver steps of the best start.
+        steps: solver iterations run, all starts together and every penalty round
+            (the optimiser stops as soon as a start meets the target to 1 % of
+            the tolerance and every constraint holds).
         result: :class:`~bcvt_jax.RESULTS`: ``successful``, or ``infeasible``
             when the best design breaks a constraint or misses the tolerance.
     """
@@ -188,6 +190,17 @@ class DesignResult(eqx.Module):
     feasible: bool
     steps: int
     result: RESULTS
+
+    def shortfall(self, tolerance: float) -> str:
+        """Why this design does not meet its target (one line, naming the binding or
+        violated constraints)."""
+        violated = [k for k, v in self.margins.items() if v < 0]
+        why = (f"violates {', '.join(violated)}" if violated else
+               f"binding: {', '.join(self.binding)}" if self.binding else
+               "no constraint binds: try more --starts or other free parameters")
+        return (f"the target cannot be met within the constraints: the best design misses it "
+                f"by {100 * self.rms_error:.1f} % RMS of the target's range (tolerance "
+                f"{100 * tolerance:.1f} %); {why}")
 
 
 def _target_scale(target: Target):
@@ -228,6 +241,7 @@ def design(
     def margins_of(y):
         return constraint_margins(fs.to_params(start, y), target, constraints)
 
+    steps = 0
     for weight in (1e2, 1e4, 1e6):
         problem = _Problem(fs=fs, start=start, target=target, y_start=y_start,
                            weight=jnp.asarray(weight), scale=jnp.asarray(scale),
@@ -236,12 +250,14 @@ def design(
             _residuals_and_ratio, y0, problem, max_steps=max_steps, has_aux=True,
             describe=lambda y: fs.describe(fs.to_params(start, y)),
             label=f"design (penalty {weight:.0e})", progress=progress,
+            stop_loss=0.5 * (0.01 * tolerance) ** 2,  # the curve within 1 % of the tolerance
         )
+        steps += res.iterations
         if all(float(v) >= 0 for v in margins_of(res.y).values()):
             break
         y0 = res.y_all  # continue every start with a stiffer penalty
-    return _result(fs, start, target, constraints, res.y, res.aux, int(res.steps), scale,
-                   tolerance, throw)
+    return _result(fs, start, target, constraints, res.y, res.aux, steps, scale, tolerance,
+                   throw)
 
 
 class _Problem(eqx.Module):
@@ -284,15 +300,7 @@ def _result(fs, start, target, c, y, achieved, steps, scale, tolerance, throw) -
                           binding=binding, feasible=feasible, steps=steps,
                           result=RESULTS.successful if ok else RESULTS.infeasible)
     if not ok and throw:
-        violated = [k for k, v in margins.items() if v < 0]
-        why = (f"violates {', '.join(violated)}" if violated else
-               f"binding: {', '.join(binding)}" if binding else
-               "no constraint binds: try more --starts or other free parameters")
-        err = FitError(
-            f"the target cannot be met within the constraints: the best design misses it by "
-            f"{100 * rms:.1f} % RMS of the target's range (tolerance {100 * tolerance:.1f} %); "
-            f"{why}"
-        )
+        err = FitError(result.shortfall(tolerance))
         err.result = result  # the best design found, for inspection
         raise err
     return result

@@ -44,6 +44,7 @@ class LsqResult(eqx.Module):
         residuals, jacobian: at ``y``, shapes (m,) and (m, n).
         aux: auxiliary output of the residual function at ``y`` (or None).
         y_all, loss_all, steps_all, converged_all: the same for every start.
+        iterations: batch iterations run (every start evaluated in each).
     """
 
     y: np.ndarray
@@ -58,6 +59,7 @@ class LsqResult(eqx.Module):
     loss_all: np.ndarray
     steps_all: np.ndarray
     converged_all: np.ndarray
+    iterations: int = 0
 
 
 class _Progress:
@@ -138,6 +140,7 @@ def least_squares(
     progress: bool = True,
     describe: Callable[[np.ndarray], str] | None = None,
     label: str = "fit",
+    stop_loss: float = 0.0,
 ) -> LsqResult:
     """Minimise ``0.5 * sum(residuals(y, args)**2)`` from each row of ``y0`` (starts, n).
 
@@ -150,6 +153,8 @@ def least_squares(
     scaled problem), or after ``max_steps`` iterations (see ``LsqResult.result``).
     ``describe(y)`` turns a transformed vector into the text of the progress line.
     ``initial``: the result of :func:`evaluate` at ``y0``, when the caller has it.
+    ``stop_loss``: once any start's loss is this low, every start stops (good enough
+    is reached, and each further iteration costs all of them).
     """
     y = np.atleast_2d(np.asarray(y0, dtype=float)).copy()
     n_starts, n = y.shape
@@ -164,9 +169,11 @@ def least_squares(
     active = np.isfinite(loss)
     converged = np.zeros(n_starts, bool)
     stalled = np.zeros(n_starts, bool)
+    iterations = 0
     for it in range(1, max_steps + 1):
-        if not active.any():
+        if not active.any() or np.any(loss <= stop_loss):
             break
+        iterations = it
         trial = y.copy()
         predicted = np.zeros(n_starts)
         for i in np.flatnonzero(active):
@@ -208,5 +215,5 @@ def least_squares(
         y=y[best], loss=float(loss[best]), steps=int(steps[best]), result=result,
         converged=bool(converged[best]), residuals=r[best], jacobian=jac[best],
         aux=jax.tree.map(lambda a: a[best], aux), y_all=y[order], loss_all=loss[order],
-        steps_all=steps[order], converged_all=converged[order],
+        steps_all=steps[order], converged_all=converged[order], iterations=iterations,
     )
