@@ -89,9 +89,24 @@ def test_cli_design_then_kinematics(tmp_path):
                  "--out", str(curve), "--no-figure"]) == 0
     out = tmp_path / "design.toml"
     assert main(["design", "--target", str(curve), "--model", "pseudostatic",
-                 "--out", str(out)]) == 0
+                 "--minimize", "link_force_max", "--out", str(out)]) == 0
     p, tables = bcvt.read_parameter_file(out)
-    assert tables["design"]["rms_error_of_range"] < 0.02
+    # the family of linkages that meet the curve holds one with a much lower link force
+    # (measured: 59.2 N for the plain design, 18.9 N after, by a longer rocker)
+    d = tables["design"]
+    assert d["minimized"] == "link_force_max"
+    assert d["objective"] < 0.9 * d["objective_of_plain_design"]
+    th2 = jnp.linspace(0.0, 2 * jnp.pi, 3601)
+    force = (7.0 + float(p.bearing_tau0)) / (float(p.r4) * np.min(np.abs(np.sin(
+        np.asarray(bcvt.fourbar(p, th2).mu)))))  # spring torque over the lever arm
+    assert force == pytest.approx(d["objective"], rel=1e-3)
+    # ... with the curve, recomputed here, within the 2 % tolerance of its range
+    want = bcvt.pseudostatic_speed_ratio(KNOWN, TORQUE)
+    got = bcvt.pseudostatic_speed_ratio(p, TORQUE)
+    assert float(jnp.sqrt(jnp.mean((got - want) ** 2)) / jnp.ptp(want)) < 0.02
+    assert all(v >= 0 for v in bcvt.constraint_margins(
+        p, bcvt.Target(rpm=jnp.full(6, 60.0), brake_torque=TORQUE, speed_ratio=want),
+        bcvt.Constraints()).values())
     assert (tmp_path / "design.png").exists()
     assert main(["kinematics", "--params", str(out), "--out", str(tmp_path / "k.csv")]) == 0
 

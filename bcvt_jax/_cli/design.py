@@ -31,6 +31,12 @@ def add_parser(sub) -> None:
                    help="solver steps per penalty round (default 60)")
     p.add_argument("--tolerance", type=float, default=0.02,
                    help="accepted RMS error as a fraction of the target's range (default 0.02)")
+    p.add_argument("--minimize", choices=("link_force_max", "input_torque_max"), default=None,
+                   help="once the target is met, move along the family of linkages that "
+                        "meet it to lower this (peak coupler force [N] or peak crank torque "
+                        "[N m] at the largest target torque), the curve held within "
+                        "--tolerance and every constraint met (optax L-BFGS in an "
+                        "augmented-Lagrangian loop; --model pseudostatic)")
     p.add_argument("--constraint", action="append", default=[], metavar="NAME=VALUE",
                    help="override a constraint limit, e.g. transmission_angle_min_deg=45")
     _common.add_figure_options(p)
@@ -55,11 +61,13 @@ def run(args) -> int | None:
     matplotlib.use("Agg")
 
     from .. import (
+        OBJECTIVES,
         RESULTS,
         Constraints,
         Params,
         design,
         design_figure,
+        improve,
         read_parameter_file,
         read_target,
         save_params,
@@ -73,6 +81,9 @@ def run(args) -> int | None:
                                                            args.constraint))
     target = read_target(args.target)
     _common.require(args.starts >= 1, "--starts must be at least 1")
+    _common.require(args.minimize is None or args.model == "pseudostatic",
+                    "--minimize needs --model pseudostatic in this version (the dynamic "
+                    "model's curve constraint is not yet differentiated in reverse mode)")
     free = [n for n in args.free.split(",") if n.strip()]
     print(f"design: {len(free)} free parameters ({', '.join(free)}), {target.rpm.size} target "
           f"points, {args.model} model, {args.starts} starts")
@@ -80,10 +91,21 @@ def run(args) -> int | None:
                     n_starts=args.starts, max_steps=args.max_steps, tolerance=args.tolerance,
                     throw=False)
     met = bool(result.result == RESULTS.successful)
+    improved = {}
+    if met and args.minimize:
+        plain = result
+        result = improve(target, plain.params, minimize=args.minimize, free=free,
+                         constraints=constraints, model=args.model, tolerance=args.tolerance)
+        before, after = (float(OBJECTIVES[args.minimize](r.params, target))
+                         for r in (plain, result))
+        improved = {"minimized": args.minimize, "objective_of_plain_design": before,
+                    "objective": after}
+        print(f"{args.minimize}: {before:.4g} -> {after:.4g} ({100 * (after / before - 1):+.1f} "
+              f"%), curve within {100 * result.rms_error:.2f} % of the target's range")
     summary = {
         "target": str(args.target), "model": args.model, "free": free,
         "rms_error_of_range": result.rms_error, "steps": result.steps,
-        "binding_constraints": list(result.binding), "feasible": met,
+        "binding_constraints": list(result.binding), "feasible": met, **improved,
     }
     if not met:  # the best design found, to look at: marked so that no one builds it unread
         summary["infeasible"] = result.shortfall(args.tolerance)
