@@ -118,6 +118,34 @@ def test_a_replaced_output_keeps_its_mode_and_no_temporary_file_remains(tmp_path
     assert [p.name for p in tmp_path.iterdir()] == ["private.csv"]
 
 
+def test_a_failed_write_or_run_leaves_an_existing_output_as_it_was(tmp_path, monkeypatch,
+                                                                    capsys):
+    import errno
+    import os
+
+    import bcvt_jax._io as io_mod
+    from bcvt_jax import atomic_write
+
+    out = tmp_path / "table.csv"
+    out.write_text("old\n")
+
+    def full_disk(*args):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    with monkeypatch.context() as m:  # the disk fills after the data went to the temporary
+        m.setattr(io_mod.os, "chmod", full_disk)
+        with pytest.raises(OSError, match="No space left"):
+            atomic_write(out, "new, half written\n")
+    assert out.read_text() == "old\n" and [p.name for p in tmp_path.iterdir()] == ["table.csv"]
+    # a command that fails after its outputs were planned leaves the old file too
+    target = tmp_path / "target.csv"
+    target.write_text("rpm,brake_torque,speed_ratio\n60,0,-1\n")
+    assert main(["design", "--target", str(target), "--out", str(out)]) == 2
+    assert "speed_ratio must not be negative" in capsys.readouterr().err
+    assert out.read_text() == "old\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["table.csv", "target.csv"]
+
+
 def test_version_names_the_package_and_its_solver_stack():
     out = subprocess.run([sys.executable, "-m", "bcvt_jax", "--version"], capture_output=True,
                          text=True, timeout=60)

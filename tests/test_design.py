@@ -140,3 +140,20 @@ def test_cli_writes_an_unmet_design_marked_and_refuses_bad_input(tmp_path, capsy
     assert main(["design", "--target", str(curve), "--free", "r2,k_sprng",
                  "--out", str(out)]) == 2
     assert "k_sprng" in capsys.readouterr().err
+
+
+def test_a_design_whose_optimum_sits_on_a_constraint():
+    """Lowering the peak crank torque along the linkages that meet the curve runs
+    into the minimum transmission angle: the optimum holds that constraint with no
+    margin to spare (the optimiser aims 1e-3 of its 90-degree scale inside), and no
+    other binds."""
+    from bcvt_jax._optimise.objectives import input_torque_max
+
+    target = _target(KNOWN)
+    plain = design(target, SEED, model="pseudostatic", progress=False)
+    r = bcvt.improve(target, plain.params, minimize="input_torque_max", progress=False)
+    assert r.binding == ("transmission angle minimum",)
+    mu = np.asarray(bcvt.fourbar(r.params, jnp.linspace(0.0, 2 * jnp.pi, 3601)).mu)
+    assert np.degrees(mu.min()) == pytest.approx(40.0 + 0.09, abs=0.05)
+    assert float(input_torque_max(r.params, target)) < 0.97 * float(
+        input_torque_max(plain.params, target))

@@ -143,7 +143,13 @@ def test_energy_balance_over_a_steady_cycle(grid, point):
                 + 0.5 * 0.00161289 * c.wo[j] ** 2)
 
     assert crank > 0
-    assert crank == pytest.approx(losses + stored(-1) - stored(0), rel=0.01)
+    # Measured: the balance closes to 3-5e-7 of the crank work; the smallest terms it
+    # must hold are clutch slip (3e-5 .. 4e-4 of it) and damping (3e-3 .. 7e-2), so
+    # 5e-6 (ten times the residual) fails if any of them is left out or mis-signed.
+    # The grounded clutch's share (1e-6 and below) is under what this can resolve.
+    assert crank == pytest.approx(losses + stored(-1) - stored(0), rel=5e-6)
+    slip = trap(np.sum(c.clutch_torque * (c.ws - c.wo[:, None]), axis=1))
+    assert slip > 1e-5 * crank  # an engaged smoothed clutch slips, and that dissipates
     # the table's power columns are these cycle integrals over the period
     period = c.t[-1] - c.t[0]
     brake = trap(c.brake_torque * c.wo)
