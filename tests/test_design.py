@@ -41,6 +41,14 @@ def test_recovers_a_known_design_from_the_seed():
     # it stopped once met (the loss reaches 1e-11 within a few iterations), not after
     # all 60 iterations of the first penalty round
     assert r.steps < 30
+    # each dimension's tolerance, moved alone, uses up the 2 % of the curve's range
+    # (first order; checked by re-evaluating the curve at the moved dimension)
+    span = float(jnp.ptp(target.speed_ratio))
+    for name, tol in r.dimension_tolerance.items():
+        moved = r.params.replace(**{name: float(getattr(r.params, name)) + tol})
+        miss = bcvt.pseudostatic_speed_ratio(moved, TORQUE) - target.speed_ratio
+        used = float(jnp.sqrt(jnp.mean(miss**2))) / span
+        assert used == pytest.approx(0.02 - r.rms_error, rel=0.05), name
 
 
 def test_an_impossible_target_names_the_binding_constraint():

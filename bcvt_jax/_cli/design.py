@@ -107,6 +107,8 @@ def run(args) -> int | None:
         "rms_error_of_range": result.rms_error, "steps": result.steps,
         "binding_constraints": list(result.binding), "feasible": met, **improved,
     }
+    if result.dimension_tolerance:
+        summary["dimension_tolerance"] = dict(result.dimension_tolerance)
     if not met:  # the best design found, to look at: marked so that no one builds it unread
         summary["infeasible"] = result.shortfall(args.tolerance)
         summary["violated_constraints"] = [k for k, v in result.margins.items() if v < 0]
@@ -117,6 +119,14 @@ def run(args) -> int | None:
               f"   (start {float(getattr(start, name)):.6g})")
     print(f"RMS error {100 * result.rms_error:.2f} % of the target's range; binding: "
           f"{', '.join(result.binding) or 'none'}; {result.steps} iterations")
+    if met and result.dimension_tolerance:
+        rel = {k: v / float(getattr(result.params, k))
+               for k, v in result.dimension_tolerance.items()}
+        print("tolerances (each value alone, to stay within --tolerance; tightest first):")
+        for k in sorted(rel, key=rel.get):
+            unit = "mm" if k.startswith("r") else "N m/rad" if k == "k_spring" else ""
+            v = result.dimension_tolerance[k] * (1e3 if unit == "mm" else 1.0)
+            print(f"  {k:>12} ± {v:.3g} {unit} ({100 * rel[k]:.2g} %)")
     print(f"wrote {args.out}" + ("" if met else " (the best design found, marked infeasible)"))
     fig_path = _common.figure_path(args)
     if fig_path:

@@ -180,6 +180,13 @@ class DesignResult(eqx.Module):
             the tolerance and every constraint holds).
         result: :class:`~bcvt_jax.RESULTS`: ``successful``, or ``infeasible``
             when the best design breaks a constraint or misses the tolerance.
+        sensitivity: d(speed ratio at each target point) / d(each free value),
+            shape (n_points, n_free) [1/unit of the value].
+        dimension_tolerance: by free name, the change of that value alone [its
+            unit] that uses up what is left of the tolerance (RMS over the target
+            points, to first order): the dimensions with the smallest relative
+            tolerance must be held tightest when the design is built. A value the
+            curve does not depend on, or pinned at its bound, is left out.
     """
 
     params: Params
@@ -190,6 +197,8 @@ class DesignResult(eqx.Module):
     feasible: bool
     steps: int
     result: RESULTS
+    sensitivity: np.ndarray | None = None
+    dimension_tolerance: dict | None = None
 
     def shortfall(self, tolerance: float) -> str:
         """Why this design does not meet its target (one line, naming the binding or
@@ -256,8 +265,11 @@ def design(
         if all(float(v) >= 0 for v in margins_of(res.y).values()):
             break
         y0 = res.y_all  # continue every start with a stiffer penalty
+    # d(error / sqrt(n)) / dy of the best start, the first rows of its Jacobian
+    n = np.size(target.speed_ratio)
+    d_ratio_dy = np.asarray(res.jacobian)[:n] * np.sqrt(n) * scale
     return _result(fs, start, target, constraints, res.y, res.aux, steps, scale, tolerance,
-                   throw)
+                   throw, d_ratio_dy)
 
 
 class _Problem(eqx.Module):
@@ -289,16 +301,31 @@ def _residuals_and_ratio(y, pb: _Problem):
     return res, achieved  # NaN where a point failed: least_squares rejects that design
 
 
-def _result(fs, start, target, c, y, achieved, steps, scale, tolerance, throw) -> DesignResult:
+def _result(fs, start, target, c, y, achieved, steps, scale, tolerance, throw,
+            d_ratio_dy=None) -> DesignResult:
+    """The :class:`DesignResult` at ``y``; ``d_ratio_dy`` (n_points, n_free): the
+    speed ratios' derivatives in the transformed coordinates (taken here with
+    forward-mode differentiation when not given)."""
     p = fs.to_params(start, y)
     rms = float(jnp.sqrt(jnp.mean((achieved - target.speed_ratio) ** 2)) / scale)
+    if d_ratio_dy is None:
+        d_ratio_dy = jax.jacfwd(lambda v: model_speed_ratio(fs.to_params(start, v), target,
+                                                            "pseudostatic"))(y)
+    dx_dy = np.asarray(jax.jacfwd(lambda v: jnp.stack(
+        [getattr(fs.to_params(start, v), k) for k in fs.names]))(y)).diagonal()
+    with np.errstate(divide="ignore", invalid="ignore"):  # a value pinned at its bound: NaN
+        sens = np.where(dx_dy[None, :] > 0, np.asarray(d_ratio_dy) / dx_dy[None, :], np.nan)
+    per = np.sqrt(np.mean(sens**2, axis=0))  # RMS change of the ratios per unit of each value
+    slack = max(tolerance - rms, 0.0) * scale
+    dim_tol = {k: float(slack / g) for k, g in zip(fs.names, per) if np.isfinite(g) and g > 0}
     margins = {k: float(v) for k, v in constraint_margins(p, target, c).items()}
     binding = tuple(k for k, v in margins.items() if v < 1e-2)
     feasible = all(v >= 0 for v in margins.values())
     ok = feasible and rms <= tolerance
     result = DesignResult(params=p, achieved=achieved, rms_error=rms, margins=margins,
                           binding=binding, feasible=feasible, steps=steps,
-                          result=RESULTS.successful if ok else RESULTS.infeasible)
+                          result=RESULTS.successful if ok else RESULTS.infeasible,
+                          sensitivity=sens, dimension_tolerance=dim_tol)
     if not ok and throw:
         err = FitError(result.shortfall(tolerance))
         err.result = result  # the best design found, for inspection

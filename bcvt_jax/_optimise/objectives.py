@@ -137,5 +137,8 @@ def improve(
         last = float(f)
     p = fs.to_params(start, y)
     achieved = model_speed_ratio(p, target, model)
+    d_ratio_dy = (None if model == "pseudostatic" else  # the default: pseudo-static
+                  jax.jacfwd(lambda v: model_speed_ratio(fs.to_params(start, v), target,
+                                                         model))(y))
     return _result(fs, start, target, constraints, y, achieved, (k + 1) * inner_steps, scale,
-                   tolerance, throw=True)
+                   tolerance, True, d_ratio_dy)
