@@ -75,6 +75,7 @@ from ._optimise.identify import fit as fit  # noqa: E402
 from ._optimise.identify import prepare_logs as prepare_logs  # noqa: E402
 from ._optimise.objectives import OBJECTIVES as OBJECTIVES  # noqa: E402
 from ._optimise.objectives import improve as improve  # noqa: E402
+from ._optimise.objectives import pareto_front as pareto_front  # noqa: E402
 from ._rig.process import ProcessedLog as ProcessedLog  # noqa: E402
 from ._rig.process import process_traces as process_traces  # noqa: E402
 from ._rig.process import read_log as read_log  # noqa: E402
@@ -119,6 +120,7 @@ _PLOTS = (
     "draw_linkage",
     "fit_figure",
     "kinematics_figure",
+    "pareto_figure",
     "plot_cycles",
     "pseudostatic_figure",
     "save_figure",

@@ -116,6 +116,34 @@ def design_figure(target, achieved, design: Params, reference: Params, *, curve=
     return fig
 
 
+def pareto_figure(front, target, names):
+    """Designs along a two-objective trade-off (``front``: DesignResults from
+    :func:`~bcvt_jax.pareto_front`): the front, each point numbered, and the
+    linkages at both ends and the middle drawn at their bottom toggles."""
+    from ._optimise.objectives import OBJECTIVES
+
+    a = np.array([float(OBJECTIVES[names[0]](r.params, target)) for r in front])
+    b = np.array([float(OBJECTIVES[names[1]](r.params, target)) for r in front])
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.4))
+    ax0.plot(a, b, "o", color="C0", ms=4)  # no line: the front may jump between branches
+    for k in range(len(front)):
+        ax0.annotate(str(k), (a[k], b[k]), fontsize=6, xytext=(3, 3), textcoords="offset points")
+    units = {"link_force_max": "N", "input_torque_max": "N m"}
+    ax0.set_xlabel(f"{names[0]} [{units.get(names[0], '-')}]")
+    ax0.set_ylabel(f"{names[1]} [{units.get(names[1], '-')}]")
+    ax0.set_title(f"{len(front)} designs that meet the curve: the trade-off", fontsize=9)
+    ax0.grid(alpha=0.3)
+    picks = sorted({0, len(front) // 2, len(front) - 1})
+    for j, k in enumerate(picks):
+        p = front[k].params
+        draw_linkage(ax1, p, np.degrees(float(rocker_extremes(p).th2_bottom)), color=f"C{j + 1}",
+                     label=f"design {k}: {names[0]} {a[k]:.3g}, {names[1]} {b[k]:.3g}")
+    ax1.set_title("linkages at their bottom toggle", fontsize=9)
+    ax1.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 def _ratio_against_rpm(ax, rpm, torque, measured, model, model_label: str):
     """Speed ratio against input speed per brake torque: measured (circles) and
     the model at the same points (crosses joined), the seed's fig. 82."""

@@ -165,3 +165,32 @@ def test_a_design_whose_optimum_sits_on_a_constraint():
     assert np.degrees(mu.min()) == pytest.approx(40.0 + 0.09, abs=0.05)
     assert float(input_torque_max(r.params, target)) < 0.97 * float(
         input_torque_max(plain.params, target))
+
+
+def test_cli_pareto_front_of_link_force_and_crank_torque(tmp_path, capsys):
+    """Designs that all meet the curve, trading peak link force against peak crank
+    torque: along the front one objective falls as the other rises."""
+    known = tmp_path / "known.toml"
+    bcvt.save_params(known, KNOWN)
+    curve = tmp_path / "curve.csv"
+    assert main(["pseudostatic", "--params", str(known), "--torque", "0,1,2.5,4,5,7",
+                 "--out", str(curve), "--no-figure"]) == 0
+    out = tmp_path / "front.csv"
+    assert main(["design", "--target", str(curve), "--model", "pseudostatic", "--pareto",
+                 "link_force_max,input_torque_max", "--designs", "5", "--out", str(out)]) == 0
+    assert out.read_text().startswith("design,link_force_max,input_torque_max,"
+                                      "rms_error_of_range,r1,r2,r3,r4,k_spring\n")
+    rows = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert 3 <= len(rows) <= 5
+    force, torque = rows[:, 1], rows[:, 2]
+    assert np.all(np.diff(torque) < 0)  # each design asks less crank torque ...
+    assert force[-1] > 1.5 * force[0]  # ... for more link force (measured 18 -> 55 N)
+    want = bcvt.pseudostatic_speed_ratio(KNOWN, TORQUE)
+    for row in rows:  # every design meets the curve, recomputed here
+        p = SEED.replace(**dict(zip(["r1", "r2", "r3", "r4", "k_spring"], row[4:])))
+        got = bcvt.pseudostatic_speed_ratio(p, TORQUE)
+        assert float(jnp.sqrt(jnp.mean((got - want) ** 2)) / jnp.ptp(want)) < 0.02
+    assert (tmp_path / "front.png").stat().st_size > 20_000
+    assert main(["design", "--target", str(curve), "--model", "pseudostatic", "--pareto",
+                 "link_force_max", "--out", str(out)]) == 2
+    assert "--pareto needs two different objectives" in capsys.readouterr().err

@@ -37,6 +37,13 @@ def add_parser(sub) -> None:
                         "[N m] at the largest target torque), the curve held within "
                         "--tolerance and every constraint met (optax L-BFGS in an "
                         "augmented-Lagrangian loop; --model pseudostatic)")
+    p.add_argument("--pareto", metavar="A,B", default=None,
+                   help="instead of one design, the trade-off between two objectives (of "
+                        "link_force_max, input_torque_max) with the curve held: --designs "
+                        "designs from A at its least to B at its least, written as a CSV "
+                        "table to --out (FRONT.csv) with a figure; --model pseudostatic")
+    p.add_argument("--designs", type=int, default=20, metavar="N",
+                   help="designs along the --pareto front (default 20)")
     p.add_argument("--constraint", action="append", default=[], metavar="NAME=VALUE",
                    help="override a constraint limit, e.g. transmission_angle_min_deg=45")
     _common.add_figure_options(p)
@@ -81,9 +88,11 @@ def run(args) -> int | None:
                                                            args.constraint))
     target = read_target(args.target)
     _common.require(args.starts >= 1, "--starts must be at least 1")
-    _common.require(args.minimize is None or args.model == "pseudostatic",
-                    "--minimize needs --model pseudostatic in this version (the dynamic "
-                    "model's curve constraint is not yet differentiated in reverse mode)")
+    for option, given in (("--minimize", args.minimize), ("--pareto", args.pareto)):
+        _common.require(given is None or args.model == "pseudostatic",
+                        f"{option} needs --model pseudostatic in this version (the dynamic "
+                        "model's curve constraint is not yet differentiated in reverse mode)")
+    pareto = _pareto_names(args) if args.pareto else None
     free = [n for n in args.free.split(",") if n.strip()]
     print(f"design: {len(free)} free parameters ({', '.join(free)}), {target.rpm.size} target "
           f"points, {args.model} model, {args.starts} starts")
@@ -91,6 +100,8 @@ def run(args) -> int | None:
                     n_starts=args.starts, max_steps=args.max_steps, tolerance=args.tolerance,
                     throw=False)
     met = bool(result.result == RESULTS.successful)
+    if pareto and met:
+        return _front(args, target, result.params, pareto, free, constraints)
     improved = {}
     if met and args.minimize:
         plain = result
@@ -156,3 +167,39 @@ def _curve(p, target, model: str, n: int = 25):
     else:  # a point that fails leaves a gap in the curve, not the figure
         ratio = np.asarray(steady_speed_ratio(p, rr, tt, throw=False))
     return rr, tt, ratio
+
+
+def _pareto_names(args) -> tuple[str, str]:
+    from .. import OBJECTIVES
+
+    names = tuple(n.strip() for n in args.pareto.split(",") if n.strip())
+    _common.require(len(names) == 2 and names[0] != names[1] and all(
+        n in OBJECTIVES for n in names), f"--pareto needs two different objectives of "
+        f"{', '.join(OBJECTIVES)}, like link_force_max,input_torque_max; got {args.pareto!r}")
+    _common.require(3 <= args.designs <= 200, "--designs must be 3 .. 200")
+    _common.require(str(args.out).endswith(".csv"), "--pareto writes a table: give --out "
+                    "FRONT.csv")
+    _common.require(args.minimize is None, "give --pareto or --minimize, not both")
+    return names
+
+
+def _front(args, target, plain, names, free, constraints) -> None:
+    import numpy as np
+
+    from .. import OBJECTIVES, pareto_figure, pareto_front
+
+    print(f"pareto: {args.designs} designs between {names[0]} and {names[1]} at their least")
+    front = pareto_front(target, plain, names, n_designs=args.designs, free=free,
+                         constraints=constraints, model=args.model, tolerance=args.tolerance)
+    header = ["design", *names, "rms_error_of_range", *free]
+    rows = [[k, *(float(OBJECTIVES[n](r.params, target)) for n in names), r.rms_error,
+             *(float(getattr(r.params, n)) for n in free)] for k, r in enumerate(front)]
+    _common.write_csv(args.out, header, np.array(rows))
+    print(f"{len(front)} designs on the front; {names[0]} "
+          f"{min(r[1] for r in rows):.4g} .. {max(r[1] for r in rows):.4g}, {names[1]} "
+          f"{min(r[2] for r in rows):.4g} .. {max(r[2] for r in rows):.4g}")
+    print(f"wrote {args.out}")
+    fig_path = _common.figure_path(args)
+    if fig_path:
+        _common.save_figure(pareto_figure(front, target, names), fig_path)
+        print(f"wrote {fig_path}")

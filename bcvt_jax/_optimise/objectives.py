@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import FitError
+from .._errors import RESULTS, FitError
 from .._model.kinematics import fourbar
 from .._model.params import Params
 from .._model.pseudostatic import torque_demand
@@ -65,6 +65,7 @@ def improve(
     start: Params,
     *,
     minimize: str,
+    limits: dict[str, float] | None = None,
     free: Sequence[str] = DEFAULT_FREE,
     constraints: Constraints = Constraints(),
     model: str = "pseudostatic",
@@ -75,70 +76,118 @@ def improve(
 ) -> DesignResult:
     """Lower ``OBJECTIVES[minimize]`` from ``start`` (a design that meets ``target``,
     e.g. from :func:`~bcvt_jax.design`) with the curve held within ``tolerance``
-    (RMS, fraction of the target's range) and every constraint met.
+    (RMS, fraction of the target's range), every constraint met and each objective
+    named in ``limits`` at most its value there.
 
     Returns the design as :func:`~bcvt_jax.design` does; raises
     :class:`~bcvt_jax.FitError` when the result breaks the curve or a constraint.
     """
-    import optax
+    limits = dict(limits or {})
+    solve = _Improver(target, start, minimize, tuple(limits), tuple(free), constraints, model,
+                      tolerance, rounds, inner_steps)
+    return solve(solve.fs.to_y(start), limits, progress)
 
-    if minimize not in OBJECTIVES:
-        raise FitError(f"unknown objective {minimize!r} (known: {', '.join(OBJECTIVES)})")
-    objective = OBJECTIVES[minimize]
-    fs = free_set(free, start, constraints.bounds())
-    scale = _target_scale(target)
-    f0 = float(objective(start, target))
 
-    def parts(y):
-        p = fs.to_params(start, y)
-        achieved = model_speed_ratio(p, target, model)
-        rms = jnp.sqrt(jnp.mean((achieved - target.speed_ratio) ** 2)) / scale
-        # aim inside each limit, so that the result holds it, not just touches it
-        g = jnp.stack([0.95 - rms / tolerance]
-                      + [m - 1e-3 for m in constraint_margins(p, target, constraints).values()])
-        return objective(p, target) / f0, g
-
-    def lagrangian(y, lam, rho):
-        f, g = parts(y)
-        return f + jnp.sum(jnp.maximum(0.0, lam - rho * g) ** 2 - lam**2) / (2 * rho)
-
-    opt = optax.lbfgs()
-
-    @jax.jit
-    def inner(y, lam, rho):
-        value_and_grad = optax.value_and_grad_from_state(lambda v: lagrangian(v, lam, rho))
-
-        def step(_, carry):
-            y, state = carry
-            value, grad = value_and_grad(y, state=state)
-            updates, state = opt.update(grad, state, y, value=value, grad=grad,
-                                        value_fn=lambda v: lagrangian(v, lam, rho))
-            return optax.apply_updates(y, updates), state
-
-        return jax.lax.fori_loop(0, inner_steps, step, (y, opt.init(y)))[0]
-
-    y = jnp.asarray(fs.to_y(start), float)
-    lam = jnp.zeros(len(parts(y)[1]))
-    rho = 10.0
-    worst, last = np.inf, np.inf
-    for k in range(rounds):
-        y = inner(y, lam, rho)
-        f, g = (np.asarray(a) for a in parts(y))
-        lam = jnp.maximum(0.0, lam - rho * jnp.asarray(g))
-        violation = float(np.max(np.maximum(0.0, -g)))
+def pareto_front(target: Target, start: Params, objectives: tuple[str, str], *,
+                 n_designs: int = 20, progress: bool = True, **kw) -> list[DesignResult]:
+    """Designs along the trade-off between two objectives with the curve held: the
+    two ends (each objective at its least), then the first objective at its least
+    for ``n_designs - 2`` evenly spaced limits on the second between them. Each
+    starts from its neighbour, and all share one compiled solve."""
+    a, b = objectives
+    ends = [improve(target, start, minimize=o, progress=False, **kw) for o in (a, b)]
+    lo, hi = (float(OBJECTIVES[b](e.params, target)) for e in (ends[1], ends[0]))
+    solve = _Improver(target, start, a, (b,), tuple(kw.get("free", DEFAULT_FREE)),
+                      kw.get("constraints", Constraints()), kw.get("model", "pseudostatic"),
+                      kw.get("tolerance", 0.02), kw.get("rounds", 8), kw.get("inner_steps", 40))
+    front, y = [ends[0]], solve.fs.to_y(ends[0].params)
+    for k, cap in enumerate(np.linspace(hi, lo, n_designs)[1:-1], start=2):
+        r = solve(y, {b: float(cap)}, False, throw=False)
         if progress:
-            print(f"improve {minimize}: round {k + 1}  objective {f:.4f} of the start  "
-                  f"worst violation {violation:.2e}", flush=True)
-        if violation > 0.25 * worst:
-            rho *= 4.0
-        worst = min(worst, violation)
-        if violation == 0.0 and abs(last - f) < 1e-4:  # feasible, and no longer improving
-            break
-        last = float(f)
-    p = fs.to_params(start, y)
-    achieved = model_speed_ratio(p, target, model)
-    d_ratio_dy = (None if model == "pseudostatic" else  # the default: pseudo-static
-                  jax.jacfwd(lambda v: model_speed_ratio(fs.to_params(start, v), target,
-                                                         model))(y))
-    return _result(fs, start, target, constraints, y, achieved, (k + 1) * inner_steps, scale,
-                   tolerance, True, d_ratio_dy)
+            print(f"pareto: design {k}/{n_designs}: {b} <= {cap:.4g}: {a} "
+                  f"{float(OBJECTIVES[a](r.params, target)):.4g}", flush=True)
+        if bool(r.result == RESULTS.successful):
+            front.append(r)
+            y = solve.fs.to_y(r.params)
+    return front + [ends[1]]
+
+
+class _Improver:
+    """The augmented-Lagrangian solve of one problem, compiled once and run from any
+    start with any limits (see :func:`improve`)."""
+
+    def __init__(self, target, start, minimize, limited, free, constraints, model,
+                 tolerance, rounds, inner_steps):
+        import optax
+
+        for name in (minimize, *limited):
+            if name not in OBJECTIVES:
+                raise FitError(f"unknown objective {name!r} (known: {', '.join(OBJECTIVES)})")
+        self.target, self.start, self.minimize, self.limited = target, start, minimize, limited
+        self.constraints, self.model, self.tolerance = constraints, model, tolerance
+        self.rounds, self.inner_steps = rounds, inner_steps
+        self.fs = fs = free_set(free, start, constraints.bounds())
+        self.scale = scale = _target_scale(target)
+        objective = OBJECTIVES[minimize]
+        f0 = float(objective(start, target))
+
+        def parts(y, caps):
+            p = fs.to_params(start, y)
+            achieved = model_speed_ratio(p, target, model)
+            rms = jnp.sqrt(jnp.mean((achieved - target.speed_ratio) ** 2)) / scale
+            # aim inside each limit, so that the result holds it, not just touches it
+            g = [0.95 - rms / tolerance]
+            g += [m - 1e-3 for m in constraint_margins(p, target, constraints).values()]
+            g += [1.0 - OBJECTIVES[n](p, target) / caps[i] for i, n in enumerate(limited)]
+            return objective(p, target) / f0, jnp.stack(g)
+
+        def lagrangian(y, caps, lam, rho):
+            f, g = parts(y, caps)
+            return f + jnp.sum(jnp.maximum(0.0, lam - rho * g) ** 2 - lam**2) / (2 * rho)
+
+        opt = optax.lbfgs()
+
+        @jax.jit
+        def inner(y, caps, lam, rho):
+            fn = lambda v: lagrangian(v, caps, lam, rho)  # noqa: E731
+            value_and_grad = optax.value_and_grad_from_state(fn)
+
+            def step(_, carry):
+                y, state = carry
+                value, grad = value_and_grad(y, state=state)
+                updates, state = opt.update(grad, state, y, value=value, grad=grad,
+                                            value_fn=fn)
+                return optax.apply_updates(y, updates), state
+
+            return jax.lax.fori_loop(0, inner_steps, step, (y, opt.init(y)))[0]
+
+        self.parts, self.inner = jax.jit(parts), inner
+
+    def __call__(self, y, limits: dict, progress: bool, throw: bool = True) -> DesignResult:
+        caps = jnp.asarray([limits[n] for n in self.limited], float)
+        y = jnp.asarray(y, float)
+        lam = jnp.zeros(len(self.parts(y, caps)[1]))
+        rho = 10.0
+        worst, last = np.inf, np.inf
+        for k in range(self.rounds):
+            y = self.inner(y, caps, lam, rho)
+            f, g = (np.asarray(a) for a in self.parts(y, caps))
+            lam = jnp.maximum(0.0, lam - rho * jnp.asarray(g))
+            violation = float(np.max(np.maximum(0.0, -g)))
+            if progress:
+                print(f"improve {self.minimize}: round {k + 1}  objective {f:.4f} of the "
+                      f"start  worst violation {violation:.2e}", flush=True)
+            if violation > 0.25 * worst:
+                rho *= 4.0
+            worst = min(worst, violation)
+            if violation == 0.0 and abs(last - f) < 1e-4:  # feasible, no longer improving
+                break
+            last = float(f)
+        fs, target, model = self.fs, self.target, self.model
+        achieved = model_speed_ratio(fs.to_params(self.start, y), target, model)
+        d_ratio_dy = (None if model == "pseudostatic" else  # the default: pseudo-static
+                      jax.jacfwd(lambda v: model_speed_ratio(fs.to_params(self.start, v),
+                                                             target, model))(y))
+        return _result(fs, self.start, target, self.constraints, y, achieved,
+                       (k + 1) * self.inner_steps, self.scale, self.tolerance, throw,
+                       d_ratio_dy)
