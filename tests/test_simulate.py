@@ -228,6 +228,31 @@ def test_cli_writes_table_plot_and_trace(tmp_path, monkeypatch, capsys):
     assert out.with_suffix(".png").stat().st_size > 0
     trace = (tmp_path / "table_trace.csv").read_text().splitlines()
     assert trace[0] == "t,theta2,theta4,theta_out,link_force,output_torque"
+    # a point the solver fails at keeps its row (solved 0, nan) and the grid is written
+    import equinox as eqx
+
+    from bcvt_jax import RESULTS
+
+    real = bcvt_jax.simulate
+
+    def second_point_fails(*args, **kw):
+        s = real(*args, **kw)
+        lost = np.arange(np.size(s.rpm)) == 1
+        (code,) = jax.tree.leaves(RESULTS.max_steps)
+        return eqx.tree_at(lambda x: x.result, s,
+                           jax.tree.map(lambda v: np.where(lost, code, v), s.result))
+
+    monkeypatch.setattr(bcvt_jax, "simulate", second_point_fails)
+    capsys.readouterr()
+    assert cli.main(["simulate", "--rpm", "60,200", "--torque", "0", "--out", str(out)]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("bcvt: error: the solver failed at 1 of 2 points")
+    assert "first at 200 rpm, 0 N m" in err[0]
+    table = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert out.read_text().splitlines()[0].endswith(",solved")
+    assert table[0, -1] == 1 and np.isfinite(table[0, 2])
+    assert table[1, -1] == 0 and table[1, 0] == 200.0 and np.all(np.isnan(table[1, 2:-1]))
+    monkeypatch.setattr(bcvt_jax, "simulate", real)
     assert cli.main(["simulate", "--rpm", "200,-5", "--out", str(tmp_path / "x.csv")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["bcvt: error: --rpm values must be positive, got -5"]

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from .. import BcvtError, validate
+from .._errors import failed, messages
 from ._common import (
     MAX_POINTS,
     add_params_option,
@@ -40,6 +42,8 @@ COLUMNS = [
     ("bearing_load_o2", "peak crank-bearing load [N]"),
     ("bearing_load_o4", "peak output-axis bearing load [N]"),
     ("casing_force", "peak casing force [N]"),
+    ("solved", "1 if the point was solved; 0 if the solver failed there (its other "
+               "columns nan) [-]"),
 ]
 
 
@@ -93,7 +97,7 @@ def _params(args):
     return p
 
 
-def run(args: argparse.Namespace) -> None:
+def run(args: argparse.Namespace) -> int | None:
     from .. import simulate
 
     p = _params(args)
@@ -110,15 +114,18 @@ def run(args: argparse.Namespace) -> None:
         raise BcvtError(f"--rpm x --torque is {rpm.size * torque.size} points; at most "
                         f"{MAX_POINTS} in one run (split the grid)")
     grid_rpm, grid_torque = (a.reshape(-1) for a in np.meshgrid(rpm, torque))
-    s = simulate(p, grid_rpm, grid_torque, duration=args.duration, n_samples=2)
-    rows = [[float(np.asarray(getattr(s, c))[i].reshape(-1)[0]) for c, _ in COLUMNS]
-            for i in range(grid_rpm.size)]
-    rows = np.array(rows)
+    # a point that fails keeps its row (nan, solved 0) and does not take the grid down
+    s = simulate(p, grid_rpm, grid_torque, duration=args.duration, n_samples=2, throw=False)
+    bad = np.asarray(failed(s.result)).reshape(-1)
+    rows = np.array([[float(np.asarray(getattr(s, c))[i].reshape(-1)[0]) for c, _ in COLUMNS[:-1]]
+                     for i in range(grid_rpm.size)])
+    rows[bad, 2:] = np.nan
+    rows = np.column_stack([rows, (~bad).astype(float)])
     header = [c for c, _ in COLUMNS]
     if args.out:
         write_csv(args.out, header, rows)
     print_table(header[:6], rows[:, :6])
-    unsettled = rows[:, 4] == 0
+    unsettled = (rows[:, 4] == 0) & ~bad
     if unsettled.any():
         print(f"note: {int(unsettled.sum())} point(s) have no stable period-1 orbit "
               "(settled = 0): the response there is period-2 or not settled")
@@ -127,6 +134,14 @@ def run(args: argparse.Namespace) -> None:
         _plot(rows, plot_path(args), p, window=args.plot_window)
     if args.trace:
         _trace(p, args.trace, args.out)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        print(f"bcvt: error: the solver failed at {int(bad.sum())} of {bad.size} points "
+              f"(solved = 0, their columns nan; the table holds the others), first at "
+              f"{grid_rpm[i]:g} rpm, {grid_torque[i]:g} N m: {messages(s.result)[i]}",
+              file=sys.stderr)
+        return 3
+    return None
 
 
 def _resonance_note(p, rpm) -> None:
