@@ -87,17 +87,20 @@ def check_figure(path: Path) -> Path:
 
 def plan_outputs(args: argparse.Namespace) -> None:
     """Refuse, before anything is computed or written, outputs that would clash:
-    a figure in an unknown format, two outputs on one path, an output on an input,
-    an output onto something that is not a regular file (a device, a fifo)."""
+    a figure in an unknown format, two outputs on one path, an output on an input
+    (the options a subcommand names in ``set_defaults(inputs=...)``), an output onto
+    something that is not a regular file (a device, a fifo)."""
     outs = [Path(p) for p in (getattr(args, "out", None),) if p]
     fig = figure_path(args) if hasattr(args, "no_figure") else None
     if fig is not None:
         outs.append(check_figure(fig))
     if getattr(args, "plot", None) is not None:
         outs.append(check_figure(plot_path(args)))
-    ins = [getattr(args, k, None) for k in ("params", "target", "log", "params_grid", "run_sheet")]
-    ins += list(getattr(args, "logs", None) or [])
-    ins = {Path(p).resolve() for p in ins if p}
+    ins = []
+    for name in getattr(args, "inputs", ()):  # each subcommand declares its input files
+        value = getattr(args, name, None)
+        ins += value if isinstance(value, list) else [value] if value else []
+    ins = {Path(p).resolve() for p in ins}
     seen: dict[Path, Path] = {}
     for out in outs:
         key = out.resolve()

@@ -51,7 +51,7 @@ def add_parser(sub) -> None:
                         "file name in a column log, processed or raw (as data/logs/"
                         "campaign.csv); logs it does not list keep what they read")
     _common.add_output_options(p, "comparison")
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, inputs=("params", "run_sheet", "logs"))
 
 
 def run(args) -> None:

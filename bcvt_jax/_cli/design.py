@@ -47,7 +47,7 @@ def add_parser(sub) -> None:
     p.add_argument("--constraint", action="append", default=[], metavar="NAME=VALUE",
                    help="override a constraint limit, e.g. transmission_angle_min_deg=45")
     _common.add_figure_options(p)
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, inputs=("params", "target"))
 
 
 def _constraint_table(base: dict, overrides: list[str]) -> dict:

@@ -29,7 +29,7 @@ def add_parser(sub) -> None:
     p.add_argument("--points", type=int, default=100,
                    help="samples per log compared with the model (default 100)")
     _common.add_figure_options(p)
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, inputs=("params", "logs"))
 
 
 def run(args) -> None:

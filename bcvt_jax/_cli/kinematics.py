@@ -17,7 +17,7 @@ def add_parser(sub) -> None:
     )
     _common.add_params_option(p)
     _common.add_output_options(p, "kinematics")
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, inputs=("params",))
 
 
 def run(args) -> None:

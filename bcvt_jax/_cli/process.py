@@ -31,7 +31,7 @@ def add_parser(subparsers) -> None:
                    help="override the crank speed read from the log [rev/min]")
     p.add_argument("--brake-torque", type=float, default=None,
                    help="override the brake torque read from the log [N m]")
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, inputs=("params", "log"))
 
 
 def run(args: argparse.Namespace) -> None:

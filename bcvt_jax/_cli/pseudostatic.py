@@ -26,7 +26,7 @@ def add_parser(sub) -> None:
     p.add_argument("--units", type=int, default=None, metavar="N",
                    help="number of sprag units (default: n_units of the parameters)")
     _common.add_output_options(p, "speed ratio")
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, inputs=("params",))
 
 
 def run(args) -> None:

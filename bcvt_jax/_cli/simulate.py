@@ -87,7 +87,7 @@ def add_parser(subparsers) -> None:
                    help="also write time traces of this point over 3 steady cycles: "
                         "a processed-log CSV (t,theta2,theta4,theta_out,link_force,"
                         "output_torque) and a figure, next to --out as *_trace.*")
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, inputs=("params",))
 
 
 def _params(args):

@@ -53,7 +53,7 @@ def add_parser(sub) -> None:
                    help="write the table here (by process 0, whole or not at all)")
     _common.add_figure_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, inputs=("params", "params_grid"))
 
 
 def _grid_axes(items: list[str]) -> dict:

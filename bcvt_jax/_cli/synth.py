@@ -52,7 +52,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed of the noise")
     p.add_argument("--out-dir", default=".", metavar="DIR", help="folder for the files")
     p.add_argument("--no-processed", action="store_true", help="write the raw logs only")
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, inputs=("params",))
 
 
 #: Most DAQ samples one synthetic log may hold (about 1.5 GB of text).
