@@ -22,10 +22,9 @@ import numpy as np
 from ._errors import BcvtWarning, FitError
 from ._model.params import Params
 from ._optimise.identify import LogData, model_channels, prepare_logs
-from ._programs import Program
+from ._programs import Program, padded_chunks
+from ._simulate import CHUNK  # logs per compiled call, as operating points
 
-#: Logs per compiled call (the last chunk padded with copies of its first log).
-CHUNK = 8
 #: N m: the step of the forward difference giving each log's d(ratio)/d(brake torque).
 TORQUE_STEP = 0.005
 
@@ -124,11 +123,9 @@ def _run(params: Params, data: LogData, progress: bool) -> tuple:
 
     n = len(data.names)
     parts = []
-    starts = range(0, n, CHUNK)
-    for start in tqdm(starts, desc="logs", unit="chunk", leave=False,
-                      disable=None if progress and len(starts) > 1 else True):
-        idx = np.arange(start, start + CHUNK)
-        idx = np.where(idx < n, idx, start)
+    chunks = padded_chunks(n, CHUNK)
+    for idx in tqdm(chunks, desc="logs", unit="chunk", leave=False,
+                    disable=None if progress and len(chunks) > 1 else True):
         chunk = jax.tree.map(lambda a: np.asarray(a)[idx], data)  # static fields kept
         chunk = dataclasses.replace(chunk, names=(), pick=())  # not part of the program
         parts.append(_channels(params, chunk))

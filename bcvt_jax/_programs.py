@@ -160,6 +160,16 @@ class _Entry:
         return _rebuild(self.skeleton, self.call(*leaves))
 
 
+def padded_chunks(n: int, size: int) -> list[np.ndarray]:
+    """Indices of ``n`` items in chunks of ``size``, the last padded with copies of
+    its first item, so that one compiled program of ``size`` lanes serves any ``n``."""
+    out = []
+    for start in range(0, n, size):
+        idx = np.arange(start, start + size)
+        out.append(np.where(idx < n, idx, start))
+    return out
+
+
 class Program:
     """``fn(*args, **static)`` jitted, with its traced program kept across processes.
 

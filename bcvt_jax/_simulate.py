@@ -39,7 +39,7 @@ from ._errors import RESULTS, ParameterError, SolverError, failed, messages
 from ._model.dynamics import rest_state, to_state
 from ._model.kinematics import coupler_angle, rocker_extremes
 from ._model.params import Params
-from ._programs import Program
+from ._programs import Program, padded_chunks
 from ._solve.orbit import Orbit, orbit, settle
 from ._solve.solve import (
     Trace,
@@ -114,11 +114,9 @@ def _chunked(run_, rpm, brake_torque, args, drive_opts):
 
     r, b = rpm.reshape(-1), brake_torque.reshape(-1)
     parts = []
-    starts = range(0, n, CHUNK)
-    for start in tqdm(starts, desc="operating points", unit="chunk", disable=None if
-                      len(starts) > 2 else True, leave=False):
-        idx = np.arange(start, start + CHUNK)
-        idx = np.where(idx < n, idx, start)  # padding lanes repeat the chunk's first point
+    chunks = padded_chunks(n, CHUNK)
+    for idx in tqdm(chunks, desc="operating points", unit="chunk", disable=None if
+                    len(chunks) > 2 else True, leave=False):
         parts.append(run_(r[idx], b[idx], *args, drive_opts))
     out = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n], *parts)
     return jax.tree.map(lambda a: a.reshape(shape + a.shape[1:]), out)

@@ -30,6 +30,24 @@ def _target(p, model="pseudostatic"):
     return Target(rpm=rpm, brake_torque=TORQUE, speed_ratio=model_speed_ratio(p, t, model))
 
 
+def _known_curve_file(tmp_path):
+    """The known design's pseudo-static table, as `bcvt pseudostatic` writes it."""
+    known = tmp_path / "known.toml"
+    bcvt.save_params(known, KNOWN)
+    curve = tmp_path / "curve.csv"
+    assert main(["pseudostatic", "--params", str(known), "--torque", "0,1,2.5,4,5,7",
+                 "--out", str(curve), "--no-figure"]) == 0
+    return curve
+
+
+def _curve_error(p) -> float:
+    """RMS of ``p``'s pseudo-static curve against the known design's, as a fraction
+    of its range."""
+    want = bcvt.pseudostatic_speed_ratio(KNOWN, TORQUE)
+    got = bcvt.pseudostatic_speed_ratio(p, TORQUE)
+    return float(jnp.sqrt(jnp.mean((got - want) ** 2)) / jnp.ptp(want))
+
+
 def test_recovers_a_known_design_from_the_seed():
     target = _target(KNOWN)
     r = design(target, SEED, model="pseudostatic", progress=False)
@@ -90,11 +108,7 @@ def test_objective_gradient_matches_finite_differences():
 def test_cli_design_then_kinematics(tmp_path):
     """A known design's pseudo-static table, as `bcvt pseudostatic` writes it, is the
     target; the design found for it is a parameter file the other commands read."""
-    known = tmp_path / "known.toml"
-    bcvt.save_params(known, KNOWN)
-    curve = tmp_path / "curve.csv"
-    assert main(["pseudostatic", "--params", str(known), "--torque", "0,1,2.5,4,5,7",
-                 "--out", str(curve), "--no-figure"]) == 0
+    curve = _known_curve_file(tmp_path)
     out = tmp_path / "design.toml"
     assert main(["design", "--target", str(curve), "--model", "pseudostatic",
                  "--minimize", "link_force_max", "--out", str(out)]) == 0
@@ -109,12 +123,9 @@ def test_cli_design_then_kinematics(tmp_path):
         np.asarray(bcvt.fourbar(p, th2).mu)))))  # spring torque over the lever arm
     assert force == pytest.approx(d["objective"], rel=1e-3)
     # ... with the curve, recomputed here, within the 2 % tolerance of its range
-    want = bcvt.pseudostatic_speed_ratio(KNOWN, TORQUE)
-    got = bcvt.pseudostatic_speed_ratio(p, TORQUE)
-    assert float(jnp.sqrt(jnp.mean((got - want) ** 2)) / jnp.ptp(want)) < 0.02
+    assert _curve_error(p) < 0.02
     assert all(v >= 0 for v in bcvt.constraint_margins(
-        p, bcvt.Target(rpm=jnp.full(6, 60.0), brake_torque=TORQUE, speed_ratio=want),
-        bcvt.Constraints()).values())
+        p, _target(KNOWN), bcvt.Constraints()).values())
     assert (tmp_path / "design.png").exists()
     assert main(["kinematics", "--params", str(out), "--out", str(tmp_path / "k.csv")]) == 0
 
@@ -170,11 +181,7 @@ def test_a_design_whose_optimum_sits_on_a_constraint():
 def test_cli_pareto_front_of_link_force_and_crank_torque(tmp_path, capsys):
     """Designs that all meet the curve, trading peak link force against peak crank
     torque: along the front one objective falls as the other rises."""
-    known = tmp_path / "known.toml"
-    bcvt.save_params(known, KNOWN)
-    curve = tmp_path / "curve.csv"
-    assert main(["pseudostatic", "--params", str(known), "--torque", "0,1,2.5,4,5,7",
-                 "--out", str(curve), "--no-figure"]) == 0
+    curve = _known_curve_file(tmp_path)
     out = tmp_path / "front.csv"
     assert main(["design", "--target", str(curve), "--model", "pseudostatic", "--pareto",
                  "link_force_max,input_torque_max", "--designs", "5", "--out", str(out)]) == 0
@@ -185,11 +192,9 @@ def test_cli_pareto_front_of_link_force_and_crank_torque(tmp_path, capsys):
     force, torque = rows[:, 1], rows[:, 2]
     assert np.all(np.diff(torque) < 0)  # each design asks less crank torque ...
     assert force[-1] > 1.5 * force[0]  # ... for more link force (measured 18 -> 55 N)
-    want = bcvt.pseudostatic_speed_ratio(KNOWN, TORQUE)
     for row in rows:  # every design meets the curve, recomputed here
         p = SEED.replace(**dict(zip(["r1", "r2", "r3", "r4", "k_spring"], row[4:])))
-        got = bcvt.pseudostatic_speed_ratio(p, TORQUE)
-        assert float(jnp.sqrt(jnp.mean((got - want) ** 2)) / jnp.ptp(want)) < 0.02
+        assert _curve_error(p) < 0.02
     assert (tmp_path / "front.png").stat().st_size > 20_000
     assert main(["design", "--target", str(curve), "--model", "pseudostatic", "--pareto",
                  "link_force_max", "--out", str(out)]) == 2

@@ -55,12 +55,11 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> None:
-    from .. import Params, compare, read_log, read_parameter_file, rig_calibration
+    from .. import compare, load_rig, read_log
 
     _common.require(0 < args.tolerance < 1, "--tolerance must be a fraction between 0 and 1")
     _common.require(args.torque_uncertainty >= 0, "--torque-uncertainty must not be negative")
-    params, tables = read_parameter_file(args.params) if args.params else (Params(), {})
-    rig = rig_calibration(tables["rig"]) if "rig" in tables else None  # None: warned per raw log
+    params, rig = load_rig(args.params)  # rig None: the defaults, warned of per raw log
     points = _points(args.run_sheet) if args.run_sheet else {}
     logs = [read_log(path, rig=rig, params=params, **points.get(Path(path).name, {}))
             for path in args.logs]

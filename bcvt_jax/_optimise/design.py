@@ -302,17 +302,12 @@ def _residuals_and_ratio(y, pb: _Problem):
 
 
 def _result(fs, start, target, c, y, achieved, steps, scale, tolerance, throw,
-            d_ratio_dy=None) -> DesignResult:
+            d_ratio_dy) -> DesignResult:
     """The :class:`DesignResult` at ``y``; ``d_ratio_dy`` (n_points, n_free): the
-    speed ratios' derivatives in the transformed coordinates (taken here with
-    forward-mode differentiation when not given)."""
+    speed ratios' derivatives in the transformed coordinates."""
     p = fs.to_params(start, y)
     rms = float(jnp.sqrt(jnp.mean((achieved - target.speed_ratio) ** 2)) / scale)
-    if d_ratio_dy is None:
-        d_ratio_dy = jax.jacfwd(lambda v: model_speed_ratio(fs.to_params(start, v), target,
-                                                            "pseudostatic"))(y)
-    dx_dy = np.asarray(jax.jacfwd(lambda v: jnp.stack(
-        [getattr(fs.to_params(start, v), k) for k in fs.names]))(y)).diagonal()
+    dx_dy = np.asarray(fs.dx_dy(jnp.asarray(y)))
     with np.errstate(divide="ignore", invalid="ignore"):  # a value pinned at its bound: NaN
         sens = np.where(dx_dy[None, :] > 0, np.asarray(d_ratio_dy) / dx_dy[None, :], np.nan)
     per = np.sqrt(np.mean(sens**2, axis=0))  # RMS change of the ratios per unit of each value

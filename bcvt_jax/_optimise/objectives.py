@@ -89,18 +89,22 @@ def improve(
 
 
 def pareto_front(target: Target, start: Params, objectives: tuple[str, str], *,
-                 n_designs: int = 20, progress: bool = True, **kw) -> list[DesignResult]:
+                 n_designs: int = 20, free: Sequence[str] = DEFAULT_FREE,
+                 constraints: Constraints = Constraints(), model: str = "pseudostatic",
+                 tolerance: float = 0.02, progress: bool = True) -> list[DesignResult]:
     """Designs along the trade-off between two objectives with the curve held: the
-    two ends (each objective at its least), then the first objective at its least
-    for ``n_designs - 2`` evenly spaced limits on the second between them. Each
-    starts from its neighbour, and all share one compiled solve."""
+    first objective at its least, then at its least under ``n_designs - 2`` evenly
+    spaced limits on the second, then the second at its least. Each starts from its
+    neighbour, and all but the last share one compiled solve (the first is the
+    capped problem with no cap)."""
     a, b = objectives
-    ends = [improve(target, start, minimize=o, progress=False, **kw) for o in (a, b)]
-    lo, hi = (float(OBJECTIVES[b](e.params, target)) for e in (ends[1], ends[0]))
-    solve = _Improver(target, start, a, (b,), tuple(kw.get("free", DEFAULT_FREE)),
-                      kw.get("constraints", Constraints()), kw.get("model", "pseudostatic"),
-                      kw.get("tolerance", 0.02), kw.get("rounds", 8), kw.get("inner_steps", 40))
-    front, y = [ends[0]], solve.fs.to_y(ends[0].params)
+    solve = _Improver(target, start, a, (b,), tuple(free), constraints, model, tolerance,
+                      rounds=8, inner_steps=40)
+    end_a = solve(solve.fs.to_y(start), {b: np.inf}, False)
+    end_b = improve(target, start, minimize=b, free=free, constraints=constraints,
+                    model=model, tolerance=tolerance, progress=False)
+    lo, hi = (float(OBJECTIVES[b](e.params, target)) for e in (end_b, end_a))
+    front, y = [end_a], solve.fs.to_y(end_a.params)
     for k, cap in enumerate(np.linspace(hi, lo, n_designs)[1:-1], start=2):
         r = solve(y, {b: float(cap)}, False, throw=False)
         if progress:
@@ -109,7 +113,7 @@ def pareto_front(target: Target, start: Params, objectives: tuple[str, str], *,
         if bool(r.result == RESULTS.successful):
             front.append(r)
             y = solve.fs.to_y(r.params)
-    return front + [ends[1]]
+    return front + [end_b]
 
 
 class _Improver:
@@ -185,9 +189,8 @@ class _Improver:
             last = float(f)
         fs, target, model = self.fs, self.target, self.model
         achieved = model_speed_ratio(fs.to_params(self.start, y), target, model)
-        d_ratio_dy = (None if model == "pseudostatic" else  # the default: pseudo-static
-                      jax.jacfwd(lambda v: model_speed_ratio(fs.to_params(self.start, v),
-                                                             target, model))(y))
+        d_ratio_dy = jax.jacfwd(lambda v: model_speed_ratio(fs.to_params(self.start, v),
+                                                            target, model))(y)
         return _result(fs, self.start, target, self.constraints, y, achieved,
                        (k + 1) * self.inner_steps, self.scale, self.tolerance, throw,
                        d_ratio_dy)
