@@ -1,5 +1,6 @@
 """Design optimisation (pseudo-static model here; the dynamic model in test_design_dynamic)."""
 
+import closed_forms as cf
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -41,21 +42,26 @@ def _known_curve_file(tmp_path):
 
 
 def _curve_error(p) -> float:
-    """RMS of ``p``'s pseudo-static curve against the known design's, as a fraction
-    of its range."""
-    want = bcvt.pseudostatic_speed_ratio(KNOWN, TORQUE)
-    got = bcvt.pseudostatic_speed_ratio(p, TORQUE)
-    return float(jnp.sqrt(jnp.mean((got - want) ** 2)) / jnp.ptp(want))
+    """RMS of ``p``'s pseudo-static curve against the target (the known design's curve
+    as the package computes it, and as `bcvt pseudostatic` writes it), as a fraction
+    of its range; ``p``'s curve from the closed form in tests/closed_forms.py, not
+    from the package that designed ``p``: a model error common to target and design
+    shows here."""
+    want = np.asarray(bcvt.pseudostatic_speed_ratio(KNOWN, TORQUE))
+    got = cf.pseudostatic_ratio(p, TORQUE)
+    return float(np.sqrt(np.mean((got - want) ** 2)) / np.ptp(want))
 
 
 def test_recovers_a_known_design_from_the_seed():
     target = _target(KNOWN)
     r = design(target, SEED, model="pseudostatic", progress=False)
     assert float(r.params.k_spring) == pytest.approx(float(KNOWN.k_spring), rel=1e-4)
-    # the design's curve recomputed outside the optimiser follows the target
-    np.testing.assert_allclose(bcvt.pseudostatic_speed_ratio(r.params, TORQUE),
-                               target.speed_ratio, atol=1e-6)
-    bcvt.check_linkage(r.params)  # a crank-rocker that assembles
+    # the design's curve from the closed form (tests/closed_forms.py) follows the
+    # target: measured 3.6e-7 of its range (the optimiser stops once within 1 % of
+    # its 2 % tolerance); 10x
+    assert _curve_error(r.params) < 4e-6
+    # every constraint, re-evaluated from the link lengths and the spring
+    assert cf.violated_constraints(r.params, 7.0, Constraints()) == []
     # it stopped once met (the loss reaches 1e-11 within a few iterations), not after
     # all 60 iterations of the first penalty round
     assert r.steps < 30
@@ -64,8 +70,8 @@ def test_recovers_a_known_design_from_the_seed():
     span = float(jnp.ptp(target.speed_ratio))
     for name, tol in r.dimension_tolerance.items():
         moved = r.params.replace(**{name: float(getattr(r.params, name)) + tol})
-        miss = bcvt.pseudostatic_speed_ratio(moved, TORQUE) - target.speed_ratio
-        used = float(jnp.sqrt(jnp.mean(miss**2))) / span
+        miss = cf.pseudostatic_ratio(moved, TORQUE) - target.speed_ratio
+        used = float(np.sqrt(np.mean(miss**2))) / span
         assert used == pytest.approx(0.02 - r.rms_error, rel=0.05), name
 
 
@@ -74,7 +80,14 @@ def test_an_impossible_target_names_the_binding_constraint():
     target = Target(rpm=rpm, brake_torque=TORQUE, speed_ratio=0.45 - 0.01 * TORQUE)
     with pytest.raises(bcvt.FitError, match="cannot be met.*transmission angle") as e:
         design(target, SEED, model="pseudostatic", progress=False)
-    assert all(v >= -1e-6 for v in e.value.result.margins.values())  # no violating design
+    # the best design breaks no constraint, re-evaluated from its link lengths and
+    # spring, each allowed 1e-6 of its limit (4e-5 deg of the transmission angle); and
+    # the transmission angle holds it back at both ends of its range (law of cosines:
+    # measured 40.0007 and 139.963 deg, limits 40 and 140)
+    best = e.value.result.params
+    assert cf.violated_constraints(best, 7.0, Constraints(), slack=1e-6) == []
+    mu_lo, mu_hi = cf.transmission_angle_range(best)
+    assert mu_lo - 40.0 < 0.01 and 140.0 - mu_hi < 0.2
 
 
 def test_seed_margins_and_a_violation():
@@ -118,14 +131,15 @@ def test_cli_design_then_kinematics(tmp_path):
     d = tables["design"]
     assert d["minimized"] == "link_force_max"
     assert d["objective"] < 0.9 * d["objective_of_plain_design"]
-    th2 = jnp.linspace(0.0, 2 * jnp.pi, 3601)
-    force = (7.0 + float(p.bearing_tau0)) / (float(p.r4) * np.min(np.abs(np.sin(
-        np.asarray(bcvt.fourbar(p, th2).mu)))))  # spring torque over the lever arm
-    assert force == pytest.approx(d["objective"], rel=1e-3)
-    # ... with the curve, recomputed here, within the 2 % tolerance of its range
+    # spring torque over the lever arm, at the transmission angle furthest from 90 deg
+    # (law of cosines, tests/closed_forms.py); the package samples 361 crank angles
+    # that include both extremes: measured 2e-16
+    lever = float(p.r4) * min(np.sin(np.radians(cf.transmission_angle_range(p))))
+    assert (7.0 + float(p.bearing_tau0)) / lever == pytest.approx(d["objective"], rel=1e-12)
+    # ... with the curve, recomputed here, within the 2 % tolerance of its range, and
+    # every constraint re-evaluated from the link lengths and the spring
     assert _curve_error(p) < 0.02
-    assert all(v >= 0 for v in bcvt.constraint_margins(
-        p, _target(KNOWN), bcvt.Constraints()).values())
+    assert cf.violated_constraints(p, 7.0, bcvt.Constraints()) == []
     assert (tmp_path / "design.png").exists()
     assert main(["kinematics", "--params", str(out), "--out", str(tmp_path / "k.csv")]) == 0
 
@@ -172,8 +186,11 @@ def test_a_design_whose_optimum_sits_on_a_constraint():
     plain = design(target, SEED, model="pseudostatic", progress=False)
     r = bcvt.improve(target, plain.params, minimize="input_torque_max", progress=False)
     assert r.binding == ("transmission angle minimum",)
-    mu = np.asarray(bcvt.fourbar(r.params, jnp.linspace(0.0, 2 * jnp.pi, 3601)).mu)
-    assert np.degrees(mu.min()) == pytest.approx(40.0 + 0.09, abs=0.05)
+    # the smallest transmission angle from the law of cosines (tests/closed_forms.py):
+    # measured 40.0901 deg; 9x
+    assert cf.transmission_angle_range(r.params)[0] == pytest.approx(40.0 + 0.09, abs=1e-3)
+    assert cf.violated_constraints(r.params, 7.0, Constraints()) == []
+    assert _curve_error(r.params) < 0.02
     assert float(input_torque_max(r.params, target)) < 0.97 * float(
         input_torque_max(plain.params, target))
 
@@ -192,9 +209,10 @@ def test_cli_pareto_front_of_link_force_and_crank_torque(tmp_path, capsys):
     force, torque = rows[:, 1], rows[:, 2]
     assert np.all(np.diff(torque) < 0)  # each design asks less crank torque ...
     assert force[-1] > 1.5 * force[0]  # ... for more link force (measured 18 -> 55 N)
-    for row in rows:  # every design meets the curve, recomputed here
+    for row in rows:  # every design meets the curve and the constraints, recomputed here
         p = SEED.replace(**dict(zip(["r1", "r2", "r3", "r4", "k_spring"], row[4:])))
         assert _curve_error(p) < 0.02
+        assert cf.violated_constraints(p, 7.0, bcvt.Constraints()) == []
     assert (tmp_path / "front.png").stat().st_size > 20_000
     assert main(["design", "--target", str(curve), "--model", "pseudostatic", "--pareto",
                  "link_force_max", "--out", str(out)]) == 2
