@@ -18,21 +18,40 @@ TRUE = SEED.replace(bearing_tau0=0.12, bearing_tau_sat=0.20, c_spring=0.0024)
 RIG = RigCalibration()
 
 
-def _log(p, rpm, torque, seed):
-    """A synthetic rig log, raw DAQ columns decoded and processed as a real one."""
-    p = p.replace(brake_torque=torque)
+def _traces(p, rpm, torque):
+    """The noise-free traces of a log (they do not depend on the noise's seed)."""
     rate = 8 * RIG.cycles_per_rev * rpm / 60.0  # 8 samples per encoder cycle
-    tr = make_traces(p, rpm, cycles=3, rate=rate)
+    return make_traces(p.replace(brake_torque=torque), rpm, cycles=3, rate=rate)
+
+
+def _log(p, tr, rpm, torque, seed):
+    """The traces ``tr`` as a synthetic rig log: raw DAQ columns with the noise of
+    ``seed``, decoded and processed as a real one."""
+    p = p.replace(brake_torque=torque)
     raw = raw_from_traces(tr, rig=RIG, seed=seed)
     name = f"synthetic_{rpm:g}rpm_{torque:g}Nm"
     log = process_traces(decode_raw(raw, rig=RIG, params=p, name=name), name=name)
     return dataclasses.replace(log, source=name)
 
 
+#: The operating points of the synthetic logs (rpm, brake torque N m).
+POINTS_RT = [(200, 0.0), (300, 0.0), (400, 0.0), (500, 0.0), (300, 2.5), (400, 5.0)]
+
+
 @pytest.fixture(scope="module")
-def logs():
-    points = [(200, 0.0), (300, 0.0), (400, 0.0), (500, 0.0), (300, 2.5), (400, 5.0)]
-    return [_log(TRUE, rpm, t, i) for i, (rpm, t) in enumerate(points)]
+def traces():
+    return [_traces(TRUE, rpm, t) for rpm, t in POINTS_RT]
+
+
+def _campaign(traces, seed):
+    """Six logs of the true parameters with the noise of ``seed + i`` (log i)."""
+    return [_log(TRUE, tr, rpm, t, seed + i) for i, (tr, (rpm, t)) in
+            enumerate(zip(traces, POINTS_RT))]
+
+
+@pytest.fixture(scope="module")
+def logs(traces):
+    return _campaign(traces, 0)
 
 
 #: The fitted set: the seed's three, and the beam's modulus, which enters the
@@ -62,6 +81,56 @@ def test_fit_recovers_known_parameters_within_their_errors(fitted):
         assert abs(got[k] - want[k]) < 3 * r.stderr[k], (k, got[k], want[k], r.stderr[k])
     assert r.correlation.shape == (4, 4)
     np.testing.assert_allclose(np.diag(r.correlation)[:3], 1.0)
+
+
+@pytest.mark.slow
+def test_standard_errors_match_the_spread_over_fresh_noise(traces):
+    """Calibration of the errors (optimize/calibrate_uncertainty.py does it on 100
+    campaigns): its campaigns 2-5 (fresh noise on the same traces; its first is
+    the logs fixture), fitted with this file's options (one compiled program).
+    Calibrated, z = (fitted - true) / stderr follows Student's t with 5 degrees
+    of freedom (a jackknife over six logs): median |z| 0.73, |z| > 6 one value
+    in 540. These seeds give median 0.89 and, for bearing_tau_sat in the first,
+    z = -5.2, the largest of the study's 300. The bounds fail for a stderr 2x
+    too small (median 1.8, that z -10.5), for one 3x too large (median 0.30) and
+    for a bias of over ~3 standard errors (the mean of four z has a spread of
+    0.65). A smaller bias, as the speed ratio's omitted closing instant gave
+    (mean z -2 for bearing_tau_sat), is for
+    test_speed_ratio_covers_the_whole_cycles."""
+    z = []
+    for c in range(1, 5):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", bcvt.FitWarning)  # a strong correlation
+            r = fit(_campaign(traces, 1000 * c), SEED, free=FREE, n_points=POINTS,
+                    max_steps=15, progress=False)
+        z.append([(float(getattr(r.params, k)) - float(getattr(TRUE, k))) / r.stderr[k]
+                  for k in FREE[:3]])
+    z = np.array(z)
+    assert np.all(np.abs(z) < 6), z
+    assert 0.35 < np.median(np.abs(z)) < 1.3, z
+    assert np.all(np.abs(z.mean(axis=0)) < 2), z
+
+
+def test_speed_ratio_covers_the_whole_cycles(traces):
+    """A processed log's samples stop one instant short of its last cycle's end;
+    its speed ratio, taken over them, was high by up to that instant's share
+    (1 in 1500: 1.5-5.8e-4 in these logs, the output barely turning at crank
+    angle 0), which biased the fitted bearing_tau_sat by two standard errors.
+    Checked on the true angles at the processing's instants (no encoder), where
+    the ratio over the whole cycles is exact."""
+    from bcvt_jax._rig.process import ProcessedLog, _cycle_instants
+
+    k = 500
+    for tr, (rpm, torque) in zip(traces, POINTS_RT):
+        starts = np.interp(2 * np.pi * np.arange(4), tr.th2, tr.t)  # the crank's turns
+        true = np.ptp(np.interp(starts, tr.t, tr.tho)) / (6 * np.pi)
+        ts = _cycle_instants(starts, k)
+        zero = np.zeros_like(ts)
+        log = ProcessedLog(t=ts, theta2=np.interp(ts, tr.t, tr.th2), theta4=zero,
+                           theta_out=np.interp(ts, tr.t, tr.tho), link_force=zero,
+                           output_torque=zero, omega2=zero, omega4=zero, omega_out=zero,
+                           rpm=rpm, brake_torque=torque, points_per_rev=k)
+        assert log.speed_ratio == pytest.approx(true, rel=1e-5), (rpm, torque)
 
 
 @pytest.mark.slow

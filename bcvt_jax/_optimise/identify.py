@@ -206,7 +206,12 @@ class FitResult(eqx.Module):
     Attributes:
         params: the fitted parameter set.
         free: names of the fitted parameters.
-        stderr: standard error of each fitted value (same units).
+        stderr: standard error of each fitted value (same units). From a
+            jackknife over the G logs it has about G - 1 degrees of freedom:
+            (fitted - true) / stderr follows Student's t with G - 1 of them, so
+            a 95 % interval is +- 2.57 stderr with 6 logs, not +- 1.96
+            (optimize/calibrate_uncertainty.py measures it; see
+            :func:`_summarise`).
         correlation: correlation matrix of the fitted values, (n, n).
         residual_norm: 2-norm of the scaled residuals at the optimum.
         steps: solver steps of the best start.
@@ -343,7 +348,16 @@ def _summarise(fs: FreeSet, start: Params, pb: _Problem, y, loss: float, steps: 
     """Standard errors by the cluster jackknife (:func:`cluster_covariance`), one
     cluster per log: residuals within a log are correlated (model and sensor
     errors persist over a cycle), between logs they are independent. The plain
-    ``s^2 (J^T J)^-1`` would understate the errors many times over."""
+    ``s^2 (J^T J)^-1`` would understate the errors many times over.
+
+    Calibration (optimize/calibrate_uncertainty.py: 100 synthetic campaigns of six
+    logs, fresh noise each): the spread of the fitted values is 0.9-1.2 times the
+    mean standard error, and z = (fitted - true) / stderr has the coverage of
+    Student's t with G - 1 = 5 degrees of freedom (about 64 % within 1 and 90 %
+    within 2 standard errors), not of the normal: with few clusters the
+    jackknife's variance is itself uncertain (G - 1 degrees of freedom), which
+    widens z's tails, while its scale is right. So no factor is applied here;
+    intervals take t quantiles with G - 1 degrees of freedom."""
     p = fs.to_params(start, y)
     x = np.array([float(getattr(p, k)) for k in fs.names])
     rel = jac / np.asarray(fs.dx_dy(y))[None, :] * x[None, :]  # d residual / d log(value)

@@ -85,8 +85,26 @@ class ProcessedLog:
 
     @property
     def speed_ratio(self) -> float:
-        """Output rotation / crank rotation over the whole cycles [-]."""
-        return float((self.theta_out[-1] - self.theta_out[0]) / (self.theta2[-1] - self.theta2[0]))
+        """Output rotation / crank rotation over the whole cycles [-].
+
+        The samples stop one instant short of the last cycle's end (its end is
+        not repeated), so each rotation is completed by its advance over that
+        final instant, taken from the same instant of the earlier cycles (the
+        motion repeats; with one cycle, from the instant before). Without it the
+        ratio was that of a span short of its last 1/(n_cycles * points_per_rev),
+        over which the output, released near crank angle 0, barely moves: high by
+        up to that fraction (6.7e-4 for 3 cycles of 500), which biased fitted
+        bearing drag by two standard errors (optimize/calibrate_uncertainty.py).
+        """
+        k, n = self.points_per_rev, self.n_cycles
+
+        def whole(a):
+            a = np.asarray(a)
+            ends = k * np.arange(1, n)  # the first instants of cycles 2 .. n
+            last = np.mean(a[ends] - a[ends - 1]) if n > 1 else a[-1] - a[-2]
+            return a[-1] - a[0] + last
+
+        return float(whole(self.theta_out) / whole(self.theta2))
 
     def cycle(self, name: str) -> np.ndarray:
         """Array ``name`` reshaped to ``(n_cycles, points_per_rev)``."""
