@@ -1,10 +1,12 @@
 """Design optimisation with the dynamic model (steady-state orbits)."""
 
+import closed_forms as cf
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from reference.differences import derivative_and_differences
+from reference.hard_switching import simulate_hard
 
 import bcvt_jax as bcvt
 from bcvt_jax import Options
@@ -50,9 +52,24 @@ def test_dynamic_objective_jacobian_matches_finite_differences():
 @pytest.mark.slow
 def test_recovers_a_known_design_with_the_dynamic_model():
     """The issue's acceptance case: target from a known design (crank +20 %,
-    spring +30 %) at 200-400 rpm x 2.5-7 N m, started from the seed."""
+    spring +30 %) at 200-400 rpm x 2.5-7 N m, started from the seed.
+
+    The design is checked outside the optimiser: its constraints from the link
+    lengths and spring (tests/closed_forms.py), and its curve by the event-driven
+    ideal-clutch reference (tests/reference/hard_switching.py, no package code) at
+    two target points, run from rest until settled."""
     rpm, torque = (a.ravel() for a in np.meshgrid([200.0, 300.0, 400.0], [2.5, 5.0, 7.0]))
     target = _target(KNOWN, rpm, torque)
     r = design(target, SEED, model="dynamic", n_starts=2, max_steps=30, progress=False)
-    assert r.feasible and all(v >= 0 for v in r.margins.values())
-    assert r.rms_error < 0.02
+    assert cf.violated_constraints(r.params, 7.0, Constraints()) == []
+    want = np.asarray(target.speed_ratio)
+    span = np.ptp(want)
+    for i in (2, 7):  # 400 rpm, 2.5 N m and 300 rpm, 7 N m: settled within 4 s
+        assert (rpm[i], torque[i]) in ((400.0, 2.5), (300.0, 7.0))
+        ratios = simulate_hard(r.params.to_dict(), rpm[i], torque[i], 4.0).cycle_speed_ratios()
+        assert abs(ratios[-1] - ratios[-6]) < 1e-6 * ratios[-1]  # settled (measured 2e-9)
+        # measured 2.8e-4 and 9.2e-4 of the target's range: the ideal clutch turns the
+        # output 0.013 % and 0.054 % further than the smoothed one (docs/model.md
+        # section 2: within 0.2 %); 3x, a seventh of the design's 2 % tolerance
+        miss = (ratios[-1] - want[i]) / span
+        assert abs(miss) < 3e-3, (rpm[i], torque[i], miss)
