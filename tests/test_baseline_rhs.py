@@ -1,13 +1,16 @@
 """The scipy baseline (benchmarks/baseline_scipy.py) integrates the same vector
 field as the JAX model: its numpy right-hand side equals
-``bcvt_jax._model.dynamics.vector_field`` at random states."""
+``bcvt_jax._model.dynamics.vector_field`` at random states, and its scipy solve
+agrees with the package's own integrator."""
 
 import importlib.util
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import bcvt_jax as bcvt
 from bcvt_jax import Params
 
 _spec = importlib.util.spec_from_file_location(
@@ -51,11 +54,22 @@ def test_numpy_rhs_equals_jax_vector_field(n_units, curve):
                                rtol=0, atol=1e-14)
 
 
-def test_baseline_grid_methods_agree():
-    p = Params().to_dict()
-    kw = dict(rpms=[450.0], torques=[0.0, 5.0], t_end=0.4, rtol=1e-8, atol=1e-10)
-    lsoda = baseline.baseline_grid(p, method="LSODA", **kw)
-    radau = baseline.baseline_grid(p, method="Radau", **kw)
-    assert lsoda.shape == (1, 2)
-    assert np.all(lsoda > 0.0) and lsoda[0, 1] < lsoda[0, 0]  # load lowers the ratio
-    np.testing.assert_allclose(lsoda, radau, rtol=1e-4)
+def test_baseline_grid_against_the_jax_solver():
+    """The baseline (scipy's LSODA) and ``bcvt_jax.simulate`` (the package's Rodas4,
+    its step control and dense output) integrate the same field (the test above)
+    from rest; the speed ratio over the last whole crank cycle of the run,
+    ``window_speed_ratio``, against ``baseline_grid``'s over the same cycle.
+
+    Tight tolerances on both, so what is left is the integrators' error: measured
+    8.7e-9 and 3.2e-9 relative (unloaded, 5 N m); 10x. For scale: k_spring 0.1 %
+    stiffer moves these ratios 1.5e-3 and 3.4e-4."""
+    p = Params()
+    rpm, cycles = 450.0, 3
+    t_end = cycles * 60.0 / rpm
+    base = baseline.baseline_grid(p.to_dict(), rpms=[rpm], torques=[0.0, 5.0], t_end=t_end,
+                                  rtol=1e-10, atol=1e-10, method="LSODA")[0]
+    assert base[1] < base[0]  # the load lowers the ratio
+    # a hair past the third cycle's end, so that its window is that cycle
+    sim = bcvt.simulate(p, rpm, jnp.array([0.0, 5.0]), duration=t_end * (1 + 1e-9),
+                        n_samples=2, steady=False, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(sim.window_speed_ratio), base, rtol=1e-7)
