@@ -403,6 +403,9 @@ def test_processed_log_faults(tmp_path):
     bad.write_text("\n".join(src[:1000] + [src[1000].replace(",", ",nan,", 1)]) + "\n")
     with pytest.raises(LogFormatError, match="line 1001 has 11 values, the header names 10"):
         read_log(bad)
+    bad.write_text("\n".join([head] + [r + ",0" for r in rows]) + "\n")  # every row
+    with pytest.raises(LogFormatError, match="rows have 11 values, header names 10 columns"):
+        read_log(bad)
     cells = src[1000].split(",")
     cells[2] = "nan"  # one NaN value in its place: the NaN check, not the column count
     bad.write_text("\n".join(src[:1000] + [",".join(cells)] + src[1001:]) + "\n")
