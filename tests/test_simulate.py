@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from reference.differences import derivative_and_differences
 from reference.hard_switching import simulate_hard
+from reference.settled import settled_table
 
 import bcvt_jax
 import bcvt_jax._cli as cli
@@ -39,21 +40,20 @@ def _at(sim, field, rpm, tb):
 
 @pytest.fixture(scope="module")
 def reference_window():
-    """The reference's speed ratio over the last whole crank cycle of 3 s from rest."""
-    p = Params().to_dict()
-    out = {}
-    for rpm in RPM:
-        for tb in TORQUE:
-            out[rpm, tb] = simulate_hard(p, rpm, tb, 3.0, rtol=1e-9, atol=1e-11
-                                         ).cycle_speed_ratios()[-1]
-    return out
+    """The reference's speed ratio over the last whole crank cycle of 3 s from rest
+    (its long runs' table, tests/reference/settled_seed_grid.csv)."""
+    table = settled_table()
+    return {(rpm, tb): table[1, rpm, tb]["window_speed_ratio"] for rpm in RPM for tb in TORQUE}
 
 
 def test_smoothed_model_agrees_with_hard_switching_reference(grid, reference_window):
     rel = [_at(grid, "window_speed_ratio", r, b) / reference_window[r, b] - 1
            for r in RPM for b in TORQUE]
     assert len(rel) >= 12
-    assert np.max(np.abs(rel)) < 0.01, np.round(np.array(rel) * 100, 3)
+    # Measured: at most 0.22 % (the smoothed clutch slips while engaged; the gap
+    # shrinks as kappa grows, next test); 0.7 % is three times that, and below the
+    # 1-5 % a parameter error of 2 % moves these ratios (tests/mutation_report.py).
+    assert np.max(np.abs(rel)) < 0.007, np.round(np.array(rel) * 100, 3)
 
 
 def test_gap_to_reference_shrinks_as_kappa_grows(grid, reference_window):
@@ -82,28 +82,9 @@ def test_reported_ratio_is_settled_not_the_3s_transient(grid):
     # 350 rpm / 0 N m: 0.37 at steady state (checked with the reference in docs/model.md)
 
 
-@pytest.mark.slow
-def test_steady_ratio_matches_long_reference_run(grid):
-    h = simulate_hard(Params().to_dict(), 600.0, 7.0, 25.0, rtol=1e-8, atol=1e-10)
-    late = h.cycle_speed_ratios()[-5:]
-    assert np.ptp(late) < 1e-4  # the reference has settled too
-    assert _at(grid, "speed_ratio", 600.0, 7.0) == pytest.approx(late.mean(), rel=0.01)
-
-
-def test_seed_qualitative_facts(grid):
-    ratio = {(r, b): _at(grid, "speed_ratio", r, b) for r in RPM for b in TORQUE}
-    unloaded = [ratio[r, 0.0] for r in RPM]
-    assert np.all(np.diff(unloaded) > 0)  # grows with speed unloaded
-    assert unloaded[-1] > 4 * unloaded[0]  # ... strongly
-    for r in RPM:  # load lowers the ratio at every speed
-        assert all(ratio[r, a] > ratio[r, b] for a, b in zip(TORQUE, TORQUE[1:]))
-    rise = {b: ratio[600.0, b] - ratio[200.0, b] for b in TORQUE}
-    # load suppresses the inertial rise: with the defaults 2.5 and 5 N m only
-    # halve it (their ratio still jumps above 500 rpm), 7 N m flattens it
-    assert rise[0.0] > rise[2.5] > rise[5.0] > 10 * rise[7.0]
-    assert rise[2.5] < 0.6 * rise[0.0]
-    assert ratio[600.0, 7.0] < ratio[350.0, 7.0]  # at 7 N m it falls at high speed
-    # one engagement per cycle at steady state at 200 rpm (docs/model.md)
+def test_one_engagement_per_cycle_at_200_rpm(grid):
+    # docs/model.md: the seed's second engagement at 200 rpm is a transient with the
+    # seed defaults (the whole grid against the reference: tests/test_reference_grid.py)
     assert _at(grid, "n_engagements", 200.0, 0.0)[0] == 1
 
 
@@ -160,14 +141,24 @@ def test_energy_balance_over_a_steady_cycle(grid, point):
 
 
 def test_low_speed_approaches_pseudo_static():
+    """As the crank slows, the settled ratio tends to the closed form
+    (swing - (T + tau0) / k) / (2 pi) of docs/model.md. Measured: 1.56 % and 0.78 %
+    above it at 60 rpm (0 and 2.5 N m), 0.32 % and 0.09 % at 15 rpm: the housing's
+    free swing after release (11.8 Hz) decays less per revolution the faster the
+    crank turns. Not monotone in between (30 rpm / 2.5 N m: 1.55 %), so the test
+    takes the two ends: within 2.5 % at 60 rpm, 0.6 % at 15 rpm (about twice what
+    is measured; a 2 % error of the spring or the swing moves the limit by 2-4 %),
+    and the gap at 15 rpm under half that at 60."""
     p = Params()
     # the grid's options, so the grid's compiled program serves
-    sim = simulate(p, [60.0, 60.0], [0.0, 2.5], n_samples=2, samples_per_cycle=SPC)
+    rpm, torque = [60.0, 60.0, 15.0, 15.0], [0.0, 2.5, 0.0, 2.5]
+    sim = simulate(p, rpm, torque, n_samples=2, samples_per_cycle=SPC)
     swing = float(rocker_extremes(p).swing)
-    for j, tb in enumerate([0.0, 2.5]):
-        want = (swing - (tb + 0.09) / 24.07) / (2 * math.pi)
-        assert float(sim.speed_ratio[j]) == pytest.approx(want, rel=0.02)
-    assert want == pytest.approx(0.04118, abs=1e-5)
+    want = np.array([(swing - (tb + 0.09) / 24.07) / (2 * math.pi) for tb in torque])
+    gap = np.asarray(sim.speed_ratio) / want - 1
+    assert np.all(np.abs(gap[:2]) < 0.025) and np.all(np.abs(gap[2:]) < 0.006), gap
+    assert np.all(np.abs(gap[2:]) < 0.5 * np.abs(gap[:2])), gap
+    assert want[1] == pytest.approx(0.04118, abs=1e-5)  # the seed's number (MODEL.md)
 
 
 def test_gradients_match_central_differences():
@@ -183,12 +174,18 @@ def test_gradients_match_central_differences():
     kw = dict(rtol=1e-9, atol=1e-8, newton_tol=1e-13)
     names = ["k_spring", "c_spring", "bearing_tau0", "r2"]
 
-    def f(v):
+    def f(v, **kw):
         return steady_speed_ratio(p.replace(**dict(zip(names, v[:4]))), 400.0, v[4], **kw)
 
     v0 = jnp.array([float(getattr(p, n)) for n in names] + [2.5])
-    g, fd = derivative_and_differences(jax.grad(f), f, v0, 5e-3 * np.asarray(v0))
+    tight = lambda v: f(v, **kw)  # noqa: E731
+    g, fd = derivative_and_differences(jax.grad(tight), tight, v0, 5e-3 * np.asarray(v0))
     np.testing.assert_allclose(g, fd, rtol=1e-4)
+    # At the default tolerances users run (and fits and designs use), against the
+    # same differences: measured 2.5e-5 .. 7.9e-4 relative here (up to 4e-3 at
+    # 550 rpm / 5 N m); 3e-3 is a factor of about 4.
+    default = np.asarray(jax.jit(jax.grad(f))(v0))
+    np.testing.assert_allclose(default, fd, rtol=3e-3)
 
 
 @pytest.mark.slow

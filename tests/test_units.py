@@ -1,11 +1,11 @@
 """Several sprag units on one shaft: the step's block elimination against the
-dense solve, and the settled ratio against the event-driven reference."""
+dense solve (two and four units against the event-driven reference, settled and
+transient over the seed grid: tests/test_reference_grid.py)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from reference.hard_switching import simulate_hard
 
 import bcvt_jax as bcvt
 from bcvt_jax._model.dynamics import rest_state
@@ -34,13 +34,3 @@ def test_block_elimination_takes_the_dense_solves_steps(units, monkeypatch):
     dense = np.asarray(jax.jit(jax.vmap(run))(*points))
     np.testing.assert_allclose(block, dense, rtol=2e-9, atol=1e-12)
 
-
-def test_four_units_settle_where_the_reference_does():
-    """Loaded, four units at 90 degrees: the settled ratio within 0.1 % of the
-    event-driven ideal-clutch reference after 20 s (settled to 1e-5 there)."""
-    p = bcvt.Params(n_units=4)
-    got = np.asarray(bcvt.steady_speed_ratio(p, 300.0, 2.5))
-    ref = simulate_hard(p.to_dict(), 300.0, 2.5, 20.0, n_units=4, rtol=1e-8, atol=1e-10)
-    late = ref.cycle_speed_ratios()[-20:]
-    assert np.ptp(late) < 1e-5
-    assert float(got) == pytest.approx(late.mean(), rel=1e-3)

@@ -3,11 +3,13 @@
 Written for the tests, independently of the JAX model: numpy and scipy only, its
 own closed-form four-bar, ideal clutches instead of smoothed ones.
 
-Model. The crank turns at a constant speed ``w2``; unit ``i`` sits at crank angle
-``th2_i(t) = w2 t + 2 pi i / n_units`` and its clevis follows the rigid linkage,
+Model. The crank turns at ``w2`` (optionally with a once-per-turn speed ripple,
+``th2(t) = w2 t + ripple sin(w2 t)``); unit ``i`` sits at crank angle
+``th2(t) + 2 pi i / n_units`` and its clevis follows the rigid linkage,
 ``th4k_i(t)`` (assembly with the clevis B above the x-axis). Each sprag housing
 ``(ths_i, ws_i)`` [rad, rad/s] hangs on its beam spring,
-``T_spring_i = k_spring (th4k_i - ths_i) + c_spring (w4k_i - ws_i)`` [N m]; the
+``T_spring_i = k_spring d_i + c_spring (w4k_i - ws_i)`` [N m] with the deflection
+``d_i = th4k_i - ths_i`` (or the tabulated curve, odd in ``d_i``, for ``k d_i``); the
 output shaft is ``(tho, wo)``. The modes are
 
 * unit LOCKED: ``ws_i = wo``, same acceleration; its clutch torque
@@ -100,13 +102,20 @@ class _Model:
     """Parameters and the mode-wise equations; state
     ``y = [ths (n), ws (n), tho, wo, crank_work, brake, bearing, damping]``."""
 
-    def __init__(self, params: dict, rpm: float, brake_torque: float, n_units: int):
+    def __init__(self, params: dict, rpm: float, brake_torque: float, n_units: int,
+                 ripple: float = 0.0):
         f = {k: float(params[k]) for k in (
             "r1", "r2", "r3", "r4", "J_sprag", "J_out", "k_spring", "c_spring",
             "bearing_tau0", "bearing_tau_sat", "bearing_w_sat")}
         self.r1, self.r2, self.r3, self.r4 = f["r1"], f["r2"], f["r3"], f["r4"]
         self.J_s, self.J_o = f["J_sprag"], f["J_out"]
         self.k, self.c = f["k_spring"], f["c_spring"]
+        curve = params.get("spring_deflection")
+        self.curve = None if curve is None else (
+            np.asarray(curve, float), np.asarray(params["spring_torque"], float))
+        if self.curve is not None and (self.curve[0][0] != 0.0 or self.curve[1][0] != 0.0):
+            raise ValueError("the reference's spring table must start at (0, 0)")
+        self.ripple = float(ripple)
         self.tau0, self.tau_sat, self.w_sat = (
             f["bearing_tau0"], f["bearing_tau_sat"], f["bearing_w_sat"])
         self.brake = float(brake_torque)
@@ -116,9 +125,15 @@ class _Model:
         self.capacity = self.brake + self.tau0  # static holding torque of the output
 
     # --- kinematics (circle intersection, velocity by projection on the coupler) ---
+    def crank(self, t):
+        """Crank angle of unit 0 [rad] and crank speed [rad/s]: ``w2 (1 + ripple cos(w2 t))``."""
+        return (self.w2 * t + self.ripple * np.sin(self.w2 * t),
+                self.w2 * (1.0 + self.ripple * np.cos(self.w2 * t)))
+
     def clevis(self, t: float):
         """Rigid rocker angle th4k [rad] and speed w4k [rad/s] of every unit."""
-        th2 = self.w2 * t + self.phase
+        th2_0, w2 = self.crank(t)
+        th2 = th2_0 + self.phase
         ax, ay = self.r2 * np.cos(th2), self.r2 * np.sin(th2)
         dx, dy = self.r1 - ax, -ay
         d = np.sqrt(dx * dx + dy * dy)
@@ -130,8 +145,33 @@ class _Model:
         th4 = np.arctan2(by, bx - self.r1)
         # v_B = v_A + w3 x AB with v_B = w4 x O4B; project on AB to drop w3.
         abx, aby = bx - ax, by - ay
-        w4 = self.w2 * (-ay * abx + ax * aby) / (-by * abx + (bx - self.r1) * aby)
+        w4 = w2 * (-ay * abx + ax * aby) / (-by * abx + (bx - self.r1) * aby)
         return th4, w4
+
+    def elastic(self, d):
+        """Spring torque [N m] at deflection ``d`` [rad]: ``k d``, or the table (odd in
+        ``d``, linear between its points and past the last one)."""
+        if self.curve is None:
+            return self.k * d
+        xs, ts = self.curve
+        a = np.abs(d)
+        slope = (ts[-1] - ts[-2]) / (xs[-1] - xs[-2])
+        mag = np.where(a > xs[-1], ts[-1] + slope * (a - xs[-1]), np.interp(a, xs, ts))
+        return np.sign(d) * mag
+
+    def elastic_energy(self, d) -> float:
+        """Energy stored in the springs [J] at deflections ``d``: the curve's integral,
+        exact for the piecewise-linear table."""
+        if self.curve is None:
+            return float(0.5 * self.k * np.sum(d**2))
+        xs, ts = self.curve
+        knots = np.concatenate([[0.0], np.cumsum(0.5 * (ts[1:] + ts[:-1]) * np.diff(xs))])
+        total = 0.0
+        for a in np.abs(np.atleast_1d(d)):
+            j = min(int(np.searchsorted(xs, a, side="right")) - 1, len(xs) - 1)
+            t_a = float(self.elastic(a))
+            total += knots[j] + 0.5 * (ts[j] + t_a) * (a - xs[j])
+        return total
 
     def tau(self, w: float) -> float:
         """Bearing drag magnitude [N m] at speed ``w``."""
@@ -142,7 +182,7 @@ class _Model:
         """Spring torques, clevis state, output acceleration and clutch torques."""
         n = self.n
         th4, w4 = self.clevis(t)
-        T = self.k * (th4 - y[:n]) + self.c * (w4 - y[n:2 * n])
+        T = self.elastic(th4 - y[:n]) + self.c * (w4 - y[n:2 * n])
         L = np.asarray(mode.locked)
         if mode.stuck:
             a = 0.0
@@ -171,7 +211,7 @@ class _Model:
         """Spring potential plus kinetic energy [J]."""
         n = self.n
         th4, _ = self.clevis(t)
-        return float(0.5 * self.k * np.sum((th4 - y[:n]) ** 2)
+        return float(self.elastic_energy(th4 - y[:n])
                      + 0.5 * self.J_s * np.sum(y[n:2 * n] ** 2)
                      + 0.5 * self.J_o * y[2 * n + 1] ** 2)
 
@@ -283,8 +323,8 @@ class HardResult:
         return float(self.state_at(t)[2 * self.n_units])
 
     def crank_angle(self, t: float) -> float:
-        """Crank angle of unit 0 [rad], ``w2 t``."""
-        return self._model.w2 * t
+        """Crank angle of unit 0 [rad]."""
+        return float(self._model.crank(t)[0])
 
     @property
     def period(self) -> float:
@@ -323,7 +363,7 @@ def rigid_clevis(params: dict, rpm: float, t, n_units: int = 1):
 
 def simulate_hard(params: dict, rpm: float, brake_torque: float, t_end: float,
                   n_units: int = 1, rtol: float = 1e-10, atol: float = 1e-12,
-                  t_save=None) -> HardResult:
+                  t_save=None, ripple: float = 0.0) -> HardResult:
     """Run the ideal-clutch reference from rest (docs/model.md section 2) to ``t_end`` [s].
 
     Args:
@@ -334,8 +374,11 @@ def simulate_hard(params: dict, rpm: float, brake_torque: float, t_end: float,
         n_units: sprag units at crank phases ``2 pi i / n_units``.
         rtol, atol: DOP853 tolerances.
         t_save: times [s] to report the state at; default: every solver step.
+        ripple: relative crank-speed ripple once per turn, ``dth2/dt = w2 (1 +
+            ripple cos(w2 t))``. A tabulated spring is taken from ``params``
+            (``spring_deflection``, ``spring_torque``: magnitude over deflection >= 0).
     """
-    model = _Model(params, rpm, brake_torque, n_units)
+    model = _Model(params, rpm, brake_torque, n_units, ripple)
     n = model.n
     y = np.zeros(2 * n + 6)
     y[:n] = model.clevis(0.0)[0]
@@ -368,7 +411,7 @@ def simulate_hard(params: dict, rpm: float, brake_torque: float, t_end: float,
         elif kind in ("stop", "breakaway"):
             stuck = kind == "stop"
         new, y = model.settle(t, y, Mode(tuple(locked), stuck))
-        crank = [math.degrees(model.w2 * t + model.phase[i]) % 360.0 for i in range(n)]
+        crank = [math.degrees(model.crank(t)[0] + model.phase[i]) % 360.0 for i in range(n)]
         for i in range(n):
             if new.locked[i] != mode.locked[i]:
                 switches.append(Switch(t, "engage" if new.locked[i] else "release", i, crank[i]))
