@@ -26,10 +26,21 @@ def rocker_range(p) -> tuple[float, float]:
     return min(th4), max(th4)
 
 
+def spring_deflection(p, torque) -> np.ndarray:
+    """Deflection [rad] under ``torque`` [N m]: T / k_spring, or the tabulated curve
+    inverted (linear between its points, carried on linearly past the last)."""
+    torque = np.asarray(torque, float)
+    if getattr(p, "spring_deflection", None) is None:
+        return torque / float(p.k_spring)
+    d, t = np.asarray(p.spring_deflection, float), np.asarray(p.spring_torque, float)
+    past = d[-1] + (torque - t[-1]) * (d[-1] - d[-2]) / (t[-1] - t[-2])
+    return np.where(torque > t[-1], past, np.interp(torque, t, d))
+
+
 def pseudostatic_ratio(p, brake_torque) -> np.ndarray:
-    """One unit, linear spring: max(0, swing - (T + bearing_tau0) / k_spring) / (2 pi)."""
+    """One unit: max(0, swing - delta(T + bearing_tau0)) / (2 pi)."""
     lo, hi = rocker_range(p)
-    delta = (np.asarray(brake_torque, float) + float(p.bearing_tau0)) / float(p.k_spring)
+    delta = spring_deflection(p, np.asarray(brake_torque, float) + float(p.bearing_tau0))
     return np.maximum(0.0, (hi - lo) - delta) / (2 * math.pi)
 
 
@@ -55,7 +66,8 @@ def violated_constraints(p, max_brake_torque: float, c, slack: float = 0.0) -> l
     - peak coupler force T / (r4 min|sin mu|) (|sin| is concave on [0, pi], so its
       minimum over the turn is at an end of the angle's range) and the beam's
       bending stress 6 T / (b h²), T = brake + bearing_tau0;
-    - travel left after the spring deflects T / k_spring.
+    - travel left after the spring deflects under T (:func:`spring_deflection`);
+    - a tabulated spring's torque rising from point to point.
     """
     r1, r2, r3, r4 = _links(p)
     m = c.grashof_margin * (1 - slack)
@@ -76,7 +88,9 @@ def violated_constraints(p, max_brake_torque: float, c, slack: float = 0.0) -> l
         <= c.link_force_max * (1 + slack),
         "beam bending stress": 6 * t / (float(p.beam_width) * float(p.beam_thickness) ** 2)
         <= c.beam_stress_max * (1 + slack),
-        "engagement travel": (hi - lo) - t / float(p.k_spring)
+        "engagement travel": (hi - lo) - float(spring_deflection(p, t))
         >= math.radians(c.engagement_margin_deg) * (1 - slack),
     }
+    if getattr(p, "spring_deflection", None) is not None:
+        checks["spring curve rising"] = bool(np.all(np.diff(np.asarray(p.spring_torque)) > 0))
     return [name for name, ok in checks.items() if not ok]

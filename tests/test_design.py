@@ -217,3 +217,51 @@ def test_cli_pareto_front_of_link_force_and_crank_torque(tmp_path, capsys):
     assert main(["design", "--target", str(curve), "--model", "pseudostatic", "--pareto",
                  "link_force_max", "--out", str(out)]) == 2
     assert "--pareto needs two different objectives" in capsys.readouterr().err
+
+
+def test_a_shaped_spring_meets_what_no_linear_spring_can():
+    """A target made by a stiffening spring: with a linear spring the pseudo-static
+    ratio is affine in the torque for every linkage (docs/model.md section 3), so no
+    linear design can come closer than the best straight line through the target;
+    freeing the points of a tabulated spring (``spring_curve``) meets it."""
+    truth = SEED.replace(r2=0.034, spring_deflection=[0.0, 0.03, 0.06, 0.12],
+                         spring_torque=[0.0, 0.8, 3.0, 14.0])
+    target = _target(truth)
+    t, sr = np.asarray(TORQUE), np.asarray(target.speed_ratio)
+    span = sr.max() - sr.min()
+    np.testing.assert_allclose(sr, cf.pseudostatic_ratio(truth, t), rtol=1e-9)
+    line = np.polyval(np.polyfit(t, sr, 1), t)
+    bound = np.sqrt(np.mean((sr - line) ** 2)) / span
+    assert bound > 0.05  # measured 0.112: over five times the 2 % tolerance
+    linear = design(target, SEED, model="pseudostatic", throw=False, progress=False)
+    assert linear.result == bcvt.RESULTS.infeasible and linear.rms_error >= bound
+    d = np.array([0.0, 0.025, 0.05, 0.075, 0.1, 0.15])
+    start = SEED.replace(spring_deflection=d, spring_torque=24.07 * d)
+    shaped = design(target, start, free=("r2", "spring_curve"), model="pseudostatic",
+                    throw=False, progress=False)
+    p = shaped.params
+    assert shaped.result == bcvt.RESULTS.successful
+    got = cf.pseudostatic_ratio(p, t)  # the design re-evaluated from the closed form
+    assert np.sqrt(np.mean((got - sr) ** 2)) / span < 0.02
+    assert cf.violated_constraints(p, float(t.max()), Constraints()) == []
+    assert set(shaped.dimension_tolerance) >= {f"spring_torque[{i}]" for i in range(1, 4)}
+
+
+def test_spring_points_as_free_parameters():
+    tab = SEED.replace(spring_deflection=[0.0, 0.1, 0.2], spring_torque=[0.0, 2.4, 6.0])
+    fs = free_set(["r2", "spring_curve"], tab, None)
+    assert fs.names == ("r2", "spring_torque[1]", "spring_torque[2]")
+    y = np.asarray(fs.to_y(tab)) + np.array([0.0, 0.1, -0.2])
+    p = fs.to_params(tab, y)
+    np.testing.assert_allclose(np.asarray(fs.to_y(p)), y, rtol=1e-12)
+    assert float(p.spring_torque[0]) == 0.0 and float(p.r2) == pytest.approx(float(tab.r2))
+    assert float(p.spring_torque[1]) > 2.4 and float(p.spring_torque[2]) < 6.0
+    for names, message in ((["spring_curve"], "needs a tabulated spring"),
+                           (["spring_torque[1]"], "has no points")):
+        with pytest.raises(bcvt.ParameterError, match=message):
+            free_set(names, SEED, None)
+    for bad in ("spring_torque[0]", "spring_torque[3]"):
+        with pytest.raises(bcvt.ParameterError, match=r"points 0\.\.2; point 0 \(unloaded\)"):
+            free_set([bad], tab, None)
+    with pytest.raises(bcvt.ParameterError, match="spring_curve or spring_torque"):
+        free_set(["spring_torque"], tab, None)

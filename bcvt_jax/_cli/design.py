@@ -20,7 +20,9 @@ def add_parser(sub) -> None:
     p.add_argument("--target", required=True, metavar="CURVE.csv",
                    help="target table with columns rpm,brake_torque,speed_ratio")
     p.add_argument("--free", default="r1,r2,r3,r4,k_spring", metavar="NAMES",
-                   help="comma-separated parameters to optimise (default r1,r2,r3,r4,k_spring)")
+                   help="comma-separated parameters to optimise (default r1,r2,r3,r4,k_spring); "
+                   "spring_curve frees every point of a tabulated spring's torque (the start's "
+                   "--params gives the table; spring_torque[i] frees point i)")
     p.add_argument("--out", required=True, metavar="DESIGN.toml",
                    help="write the design here (only on success)")
     p.add_argument("--model", choices=("dynamic", "pseudostatic"), default="dynamic",
@@ -79,6 +81,7 @@ def run(args) -> int | None:
         read_target,
         save_params,
     )
+    from .._optimise.freeparams import expand_free, param_value
 
     if args.params:
         start, tables = read_parameter_file(args.params)
@@ -93,7 +96,7 @@ def run(args) -> int | None:
                         f"{option} needs --model pseudostatic in this version (the dynamic "
                         "model's curve constraint is not yet differentiated in reverse mode)")
     pareto = _pareto_names(args) if args.pareto else None
-    free = [n for n in args.free.split(",") if n.strip()]
+    free = list(expand_free(args.free.split(","), start))
     print(f"design: {len(free)} free parameters ({', '.join(free)}), {target.rpm.size} target "
           f"points, {args.model} model, {args.starts} starts")
     result = design(target, start, free=free, constraints=constraints, model=args.model,
@@ -126,16 +129,17 @@ def run(args) -> int | None:
     save_params(args.out, result.params, design=summary,
                 constraints=constraints.__dict__)
     for name in free:
-        print(f"  {name:>12} = {float(getattr(result.params, name)):.6g}"
-              f"   (start {float(getattr(start, name)):.6g})")
+        print(f"  {name:>12} = {float(param_value(result.params, name)):.6g}"
+              f"   (start {float(param_value(start, name)):.6g})")
     print(f"RMS error {100 * result.rms_error:.2f} % of the target's range; binding: "
           f"{', '.join(result.binding) or 'none'}; {result.steps} iterations")
     if met and result.dimension_tolerance:
-        rel = {k: v / float(getattr(result.params, k))
+        rel = {k: v / float(param_value(result.params, k))
                for k, v in result.dimension_tolerance.items()}
         print("tolerances (each value alone, to stay within --tolerance; tightest first):")
         for k in sorted(rel, key=rel.get):
-            unit = "mm" if k.startswith("r") else "N m/rad" if k == "k_spring" else ""
+            unit = ("mm" if k in ("r1", "r2", "r3", "r4") else "N m/rad" if k == "k_spring"
+                    else "N m" if k.startswith("spring_torque") else "")
             v = result.dimension_tolerance[k] * (1e3 if unit == "mm" else 1.0)
             print(f"  {k:>12} ± {v:.3g} {unit} ({100 * rel[k]:.2g} %)")
     print(f"wrote {args.out}" + ("" if met else " (the best design found, marked infeasible)"))
@@ -187,13 +191,14 @@ def _front(args, target, plain, names, free, constraints) -> None:
     import numpy as np
 
     from .. import OBJECTIVES, pareto_figure, pareto_front
+    from .._optimise.freeparams import param_value
 
     print(f"pareto: {args.designs} designs between {names[0]} and {names[1]} at their least")
     front = pareto_front(target, plain, names, n_designs=args.designs, free=free,
                          constraints=constraints, model=args.model, tolerance=args.tolerance)
     header = ["design", *names, "rms_error_of_range", *free]
     rows = [[k, *(float(OBJECTIVES[n](r.params, target)) for n in names), r.rms_error,
-             *(float(getattr(r.params, n)) for n in free)] for k, r in enumerate(front)]
+             *(float(param_value(r.params, n)) for n in free)] for k, r in enumerate(front)]
     _common.write_csv(args.out, header, np.array(rows))
     print(f"{len(front)} designs on the front; {names[0]} "
           f"{min(r[1] for r in rows):.4g} .. {max(r[1] for r in rows):.4g}, {names[1]} "

@@ -47,6 +47,7 @@ def run(args) -> None:
         rig_calibration,
         save_params,
     )
+    from .._optimise.freeparams import expand_free, param_value
 
     start, tables = read_parameter_file(args.params) if args.params else (Params(), {})
     rig = rig_calibration(tables["rig"]) if "rig" in tables else None  # None: warned per raw log
@@ -54,7 +55,7 @@ def run(args) -> None:
     _common.require(2 <= args.points <= 10_000, f"--points must be 2 .. 10000, got {args.points}")
     _common.require(args.max_steps >= 1, "--max-steps must be at least 1")
     logs = [read_log(path, rig=rig, params=start) for path in args.logs]  # warns of faults
-    free = [n for n in args.free.split(",") if n.strip()]
+    free = list(expand_free(args.free.split(","), start))
     print(f"fit: {len(free)} free parameter{'s' * (len(free) != 1)} ({', '.join(free)}) on "
           f"{len(logs)} log{'s' * (len(logs) != 1)} ({args.window} window)")
     result = fit(logs, start, free=free, window=args.window, n_points=args.points,
@@ -70,8 +71,8 @@ def run(args) -> None:
     print(f"{'parameter':>16} {'start':>12} {'fitted':>12} {'std error':>12}")
     for name in result.free:
         err = result.stderr[name]
-        print(f"{name:>16} {float(getattr(start, name)):12.5g} "
-              f"{float(getattr(result.params, name)):12.5g} "
+        print(f"{name:>16} {float(param_value(start, name)):12.5g} "
+              f"{float(param_value(result.params, name)):12.5g} "
               f"{'withheld' if np.isnan(err) else f'{err:.3g}':>12}")
     print(f"residual norm {result.residual_norm:.4g} after {result.steps} iterations")
     corr = np.array2string(result.correlation, precision=2, suppress_small=True)

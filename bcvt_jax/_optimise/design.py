@@ -145,7 +145,12 @@ def constraint_margins(p: Params, target: Target, c: Constraints) -> dict[str, j
     mu = fourbar(p, th2).mu
     t_max = torque_demand(p, jnp.max(target.brake_torque))
     swing = rocker_extremes(p).swing
+    spring = {}
+    if p.spring_deflection is not None:  # a tabulated spring must stay monotone
+        t = jnp.asarray(p.spring_torque)
+        spring = {"spring curve rising": jnp.min(jnp.diff(t)) / jnp.max(t)}
     return {
+        **spring,
         "crank shorter than ground link r1": (r["r1"] - r["r2"] - m) / r["r1"],
         "crank shorter than coupler r3": (r["r3"] - r["r2"] - m) / r["r3"],
         "crank shorter than rocker r4": (r["r4"] - r["r2"] - m) / r["r4"],

@@ -4,10 +4,16 @@ Each free parameter has bounds ``lo < x < hi`` (both > 0) and is optimised as
 ``y`` with ``x = exp(log lo + (log hi - log lo) * sigmoid(y))``: positive,
 inside its bounds, and scaled alike whatever its unit, so a least-squares
 solver sees a well-conditioned problem.
+
+Besides the scalar parameters, the torques of a tabulated spring's points can be
+free: ``spring_torque[i]`` is the torque [N m] of point ``i >= 1`` (point 0 is
+the unloaded spring, (0, 0), and stays); ``spring_curve`` frees every point. The
+points' deflections stay where the start's table puts them.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 
 import equinox as eqx
@@ -21,6 +27,28 @@ from .._model.params import CURVE_NAMES, PARAMETER_NAMES, Params, suggest_name
 #: Default bounds as factors of the starting value, unless given.
 DEFAULT_SPAN = 10.0
 
+_KNOT = re.compile(r"spring_torque\[(\d+)\]$")
+
+
+def param_value(p: Params, name: str):
+    """The value of free parameter ``name`` in ``p`` (a scalar, or a spring point's torque)."""
+    m = _KNOT.match(name)
+    return p.spring_torque[int(m.group(1))] if m else getattr(p, name)
+
+
+def expand_free(names: Sequence[str], start: Params) -> tuple[str, ...]:
+    """``names`` with ``spring_curve`` replaced by the start's spring points 1.. n-1."""
+    out = []
+    for n in (n.strip() for n in names if n.strip()):
+        if n == "spring_curve":
+            if start.spring_deflection is None:
+                raise ParameterError("free parameter 'spring_curve' needs a tabulated spring "
+                                     "in the start (spring_deflection, spring_torque)")
+            out += [f"spring_torque[{i}]" for i in range(1, len(start.spring_torque))]
+        else:
+            out.append(n)
+    return tuple(out)
+
 
 class FreeSet(eqx.Module):
     """Names and bounds of the free parameters (static) of one problem."""
@@ -33,22 +61,31 @@ class FreeSet(eqx.Module):
         """``base`` with the free values taken from ``y`` (shape (n,))."""
         log_lo, log_hi = np.log(self.lo), np.log(self.hi)
         x = jnp.exp(log_lo + (log_hi - log_lo) * jax.nn.sigmoid(y))
-        return eqx.tree_at(lambda p: [getattr(p, n) for n in self.names], base,
-                           [x[i] for i in range(len(self.names))])
+        knots = [(i, int(m.group(1))) for i, n in enumerate(self.names) if (m := _KNOT.match(n))]
+        scalars = [(i, n) for i, n in enumerate(self.names) if not _KNOT.match(n)]
+        p = base
+        if scalars:
+            p = eqx.tree_at(lambda q: [getattr(q, n) for _, n in scalars], p,
+                            [x[i] for i, _ in scalars])
+        if knots:
+            torque = jnp.asarray(p.spring_torque).at[np.array([k for _, k in knots])].set(
+                x[np.array([i for i, _ in knots])])
+            p = eqx.tree_at(lambda q: q.spring_torque, p, torque)
+        return p
 
     def to_y(self, p: Params):
         """The unbounded coordinates of the free values of ``p``."""
-        x = jnp.stack([jnp.asarray(getattr(p, n)) for n in self.names])
+        x = jnp.stack([jnp.asarray(param_value(p, n)) for n in self.names])
         log_lo, log_hi = np.log(self.lo), np.log(self.hi)
         u = (jnp.log(x) - log_lo) / (log_hi - log_lo)
         u = jnp.clip(u, 1e-9, 1 - 1e-9)
         return jnp.log(u) - jnp.log1p(-u)
 
     def values(self, p: Params) -> dict[str, float]:
-        return {n: float(getattr(p, n)) for n in self.names}
+        return {n: float(param_value(p, n)) for n in self.names}
 
     def describe(self, p: Params) -> str:
-        return "  ".join(f"{n}={float(getattr(p, n)):.5g}" for n in self.names)
+        return "  ".join(f"{n}={float(param_value(p, n)):.5g}" for n in self.names)
 
     def starts(self, start: Params, n_starts: int, seed: int = 0, spread: float = 1.0):
         """Starting points in the transformed space, shape (n_starts, n): ``start``
@@ -65,7 +102,8 @@ class FreeSet(eqx.Module):
         head = f"{'parameter':>16} {'start':>12} {found_label:>12}"
         rows = [head + (f" {'std error':>12}" if stderr is not None else "")]
         for n in self.names:
-            row = f"{n:>16} {float(getattr(start, n)):12.5g} {float(getattr(found, n)):12.5g}"
+            row = (f"{n:>16} {float(param_value(start, n)):12.5g} "
+                   f"{float(param_value(found, n)):12.5g}")
             rows.append(row + (f" {stderr[n]:12.3g}" if stderr is not None else ""))
         return "\n".join(rows)
 
@@ -88,18 +126,28 @@ def free_set(
     Raises :class:`ParameterError` for unknown, non-fittable or duplicate names.
     """
     bounds = dict(bounds or {})
-    names = tuple(n.strip() for n in names if n.strip())
+    names = expand_free(names, start)
     if not names:
         raise ParameterError("no free parameters given")
     lo, hi = [], []
     for n in names:
-        if n not in PARAMETER_NAMES:
+        if m := _KNOT.match(n):
+            points = 0 if start.spring_torque is None else len(start.spring_torque)
+            if not 1 <= int(m.group(1)) < points:
+                raise ParameterError(
+                    f"free parameter {n!r}: the start's spring table has "
+                    f"{'no points' if not points else f'points 0..{points - 1}'}; "
+                    "point 0 (unloaded) stays, points 1 and up can be freed")
+        elif n not in PARAMETER_NAMES:
             raise ParameterError(f"unknown free parameter {n!r}{suggest_name(n)}")
         if n in CURVE_NAMES or n == "n_units":
-            raise ParameterError(f"parameter {n!r} cannot be freed (it is not a scalar value)")
+            hint = ("; free the spring's points with spring_curve or spring_torque[i]"
+                    if n in CURVE_NAMES else "")
+            raise ParameterError(f"parameter {n!r} cannot be freed (it is not a scalar "
+                                 f"value{hint})")
         if names.count(n) > 1:
             raise ParameterError(f"free parameter {n!r} is listed twice")
-        x0 = float(getattr(start, n))
+        x0 = float(param_value(start, n))
         if x0 <= 0 and n not in bounds:
             raise ParameterError(
                 f"free parameter {n!r} starts at {x0:g}; give it a positive start value"

@@ -38,7 +38,7 @@ from .._model.params import Params
 from .._rig.signal import cycle_speed
 from .._solve.orbit import settle
 from .._solve.solve import Options, operating_point, run
-from .freeparams import FreeSet, free_set
+from .freeparams import FreeSet, free_set, param_value
 from .lsq import evaluate, least_squares
 
 DEFAULT_FREE = ("bearing_tau0", "bearing_tau_sat", "c_spring")
@@ -298,7 +298,7 @@ def _refuse_bounds(fs: FreeSet, start: Params, y) -> None:
     if not at:
         return
     found = fs.to_params(start, y)
-    names = ", ".join(f"{fs.names[i]} = {float(getattr(found, fs.names[i])):.4g} "
+    names = ", ".join(f"{fs.names[i]} = {float(param_value(found, fs.names[i])):.4g} "
                       f"(bounds {fs.lo[i]:.4g} .. {fs.hi[i]:.4g})" for i in at)
     raise FitError(f"the fit ran to its bounds: {names}; the logs and the model disagree "
                    "beyond what the free parameters can explain: check the rig calibration "
@@ -359,7 +359,7 @@ def _summarise(fs: FreeSet, start: Params, pb: _Problem, y, loss: float, steps: 
     widens z's tails, while its scale is right. So no factor is applied here;
     intervals take t quantiles with G - 1 degrees of freedom."""
     p = fs.to_params(start, y)
-    x = np.array([float(getattr(p, k)) for k in fs.names])
+    x = np.array([float(param_value(p, k)) for k in fs.names])
     rel = jac / np.asarray(fs.dx_dy(y))[None, :] * x[None, :]  # d residual / d log(value)
     u, s, vt = np.linalg.svd(rel, full_matrices=False)
     keep = s > 1e-10 * s[0]  # directions no log moves are left out of the inverse
