@@ -66,12 +66,13 @@ def rhs_numpy(t, y, p: dict, w2: float, n_units: int):
     spring = _spring(p, th4k - ths, k24 * w2 - ws)
     clutch = p["kappa_sprag"] * _ramp(ws - wo, p["sprag_eps"])
     ground = p["kappa_ground"] * _ramp(-wo, p["sprag_eps"])
-    brake = p["brake_torque"] * np.tanh(wo / p["w_reg"])
+    brake = (p["brake_torque"] * np.tanh(wo / p["w_reg"]) + p.get("load_viscous", 0.0) * wo
+             + p.get("load_fan", 0.0) * wo * abs(wo))
     tau = p["bearing_tau0"] + (p["bearing_tau_sat"] - p["bearing_tau0"]) * min(
         abs(wo) / p["bearing_w_sat"], 1.0)
     bearing = tau * np.tanh(wo / p["w_reg"])
     dws = (spring - clutch) / p["J_sprag"]
-    dwo = (clutch.sum() - brake - bearing + ground) / p["J_out"]
+    dwo = (clutch.sum() - brake - bearing + ground) / (p["J_out"] + p.get("J_load", 0.0))
     return np.concatenate([ws, dws, [wo, dwo]])
 
 

@@ -31,11 +31,14 @@ def _random_states(rng, p, n, count):
     return np.concatenate([ths, ws, tho[:, None], wo[:, None]], axis=1)
 
 
-@pytest.mark.parametrize("n_units, curve", [(1, False), (4, False), (1, True)])
-def test_numpy_rhs_equals_jax_vector_field(n_units, curve):
+@pytest.mark.parametrize("n_units, curve, loads", [(1, False, False), (4, False, True),
+                                                   (1, True, False)])
+def test_numpy_rhs_equals_jax_vector_field(n_units, curve, loads):
     import bcvt_jax._model.dynamics as dynamics
     rng = np.random.default_rng(7 + n_units)
     params = Params(n_units=n_units, brake_torque=3.3)
+    if loads:  # a viscous and a fan load, and the driven machine's inertia
+        params = params.replace(load_viscous=0.02, load_fan=3e-4, J_load=0.002)
     if curve:
         params = params.replace(spring_deflection=[0.0, 0.1, 0.3], spring_torque=[0.0, 2.0, 9.0])
     p = params.to_dict()

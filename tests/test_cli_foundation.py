@@ -160,3 +160,23 @@ def test_version_names_the_package_and_its_solver_stack():
     assert out.returncode == 0
     assert out.stdout.startswith(f"bcvt-jax {bcvt_jax.__version__} (jax ")
     assert "diffrax" in out.stdout and "Python" in out.stdout
+
+
+def test_set_changes_one_parameter_after_the_file(tmp_path, capsys):
+    out = tmp_path / "ps.csv"
+    params = tmp_path / "p.toml"
+    params.write_text("[params]\nk_spring = 20.0\nr2 = 0.030\n")
+    assert main(["pseudostatic", "--params", str(params), "--set", "k_spring=30",
+                 "--set", "bearing_tau0=0.1", "--torque", "2.5", "--out", str(out),
+                 "--no-figure"]) == 0
+    got = np.genfromtxt(out, delimiter=",", names=True)["speed_ratio"]
+    want = bcvt_jax.pseudostatic_speed_ratio(
+        bcvt_jax.Params(k_spring=30.0, r2=0.030, bearing_tau0=0.1), 2.5)
+    assert float(got) == pytest.approx(float(want), rel=1e-6)
+    capsys.readouterr()
+    for bad, word in (("k_sprng=3", "did you mean 'k_spring'"), ("load_fan", "NAME=VALUE"),
+                      ("load_fan=fast", "not a number"), ("J_load=-1", "must not be negative"),
+                      ("n_units=4", "--units")):
+        assert main(["pseudostatic", "--set", bad, "--out", str(out), "--no-figure"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and word in err, err

@@ -8,9 +8,9 @@ import pytest
 from bcvt_jax import Params, fourbar, rocker_angle, spring_torque
 from bcvt_jax._model.dynamics import (
     bearing_drag,
-    brake_load,
     clevis,
     make_drive,
+    output_load,
     ramp,
     rest_state,
     torques,
@@ -37,8 +37,16 @@ def test_bearing_drag_follows_the_seed_table():
     np.testing.assert_allclose(got, want, rtol=1e-9)
     np.testing.assert_allclose(np.asarray(bearing_drag(p, -w)), -np.asarray(want), rtol=1e-9)
     assert float(bearing_drag(p, 0.0)) == 0.0  # regularised Coulomb: no torque at rest
-    assert float(brake_load(p.replace(brake_torque=5.0), 2.0)) == pytest.approx(5.0)
-    assert float(brake_load(p.replace(brake_torque=5.0), -2.0)) == pytest.approx(-5.0)
+    assert float(output_load(p.replace(brake_torque=5.0), 2.0)) == pytest.approx(5.0)
+    assert float(output_load(p.replace(brake_torque=5.0), -2.0)) == pytest.approx(-5.0)
+
+
+def test_output_load_adds_viscous_and_fan_terms():
+    p = Params(brake_torque=1.5, load_viscous=0.02, load_fan=3e-4)
+    for w in (-30.0, 0.5, 12.0):
+        want = 1.5 * np.tanh(w / 1e-3) + 0.02 * w + 3e-4 * w * abs(w)
+        assert float(output_load(p, w)) == pytest.approx(want, rel=1e-12)
+    assert float(output_load(p.replace(brake_torque=0.0), 0.0)) == 0.0
 
 
 def test_tabulated_spring_is_odd_and_extends_linearly():

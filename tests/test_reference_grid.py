@@ -129,3 +129,37 @@ def test_tabulated_spring_and_crank_ripple_match_the_reference(case):
     if case == "tabulated spring":  # and the curve matters here: not the linear spring's
         lin = np.array([REF[1, r, t]["speed_ratio"] for r, t in POINTS])
         assert np.max(np.abs(np.array(settled) / lin - 1)) > 10 * LOADED
+
+
+LOADS = {  # beyond the brake: a fan (2.6 N m at 600 rpm unloaded's 36 rad/s) and a
+    # viscous load with the driven machine's inertia, each beside a little brake
+    "fan": dict(load_fan=2e-3),
+    "viscous and inertial": dict(load_viscous=0.05, J_load=0.005),
+}
+
+
+@pytest.mark.parametrize("case", list(LOADS))
+def test_loads_match_the_reference(case):
+    """The settled ratio and the 3 s transient under speed-dependent loads, against
+    the reference with the same load laws; the reference runs 8 s and has settled
+    to 1e-6 between its last two revolutions. Measured: at most 0.020 %, so 0.1 %
+    (a factor 5): a load law 2 % off moves these ratios by 0.2-0.8 %."""
+    p = Params(**LOADS[case])
+    points = ((300.0, 0.0), (450.0, 2.5), (600.0, 0.0))
+    rpm, torque = (np.array(x) for x in zip(*points))
+    s = simulate(p, rpm, torque, duration=3.0, n_samples=2)
+    settled, window = [], []
+    for r, t in points:
+        h = simulate_hard(p.to_dict(), r, t, 8.0, rtol=1e-8, atol=1e-10)
+        c = h.cycle_speed_ratios()
+        assert abs(c[-1] / c[-2] - 1) < 1e-6
+        settled.append(c[-1])
+        window.append(c[int(np.floor(3.0 / h.period + 1e-9)) - 1])
+    for got, want in ((s.speed_ratio, settled), (s.window_speed_ratio, window)):
+        rel = np.asarray(got) / np.array(want) - 1
+        assert np.max(np.abs(rel)) < 1e-3, np.round(100 * rel, 3)
+    # the load matters here: the unloaded seed's ratios are far from these
+    free = np.array([REF[1, r, t]["speed_ratio"] for r, t in points])
+    assert np.max(np.abs(np.array(settled) / free - 1)) > 10 * LOADED
+    # and the table's output power is the load's: mean of (brake + load) * wo
+    assert np.all(np.asarray(s.output_power) > 0)

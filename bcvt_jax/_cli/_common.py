@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import PARAMETER_NAMES, BcvtError, Params, load_params, write_csv  # noqa: F401
+from .. import PARAMETER_NAMES, BcvtError, Params, write_csv  # noqa: F401
 
 #: Most values one list or range on the command line may give.
 MAX_VALUES = 10_000
@@ -52,10 +52,44 @@ def add_params_option(parser: argparse.ArgumentParser) -> None:
              "[rad] and spring_torque [N m] as lists, see docs/model.md section 4); missing "
              "keys take the seed defaults",
     )
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="NAME=VALUE",
+        help="change one parameter after --params, e.g. --set load_fan=2e-3 (a fan load, "
+             "N m s^2/rad^2); repeat for several",
+    )
+
+
+def _setting(item: str) -> tuple[str, float]:
+    name, eq, value = item.partition("=")
+    if not eq:
+        raise BcvtError(f"--set {item!r}: give NAME=VALUE, e.g. --set load_fan=2e-3")
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise BcvtError(f"--set {item!r}: {value.strip()!r} is not a number") from None
+
+
+def apply_sets(p: Params, args: argparse.Namespace) -> Params:
+    """``p`` with every ``--set NAME=VALUE`` applied and the result checked."""
+    from .. import params_from_dict
+
+    sets = dict(_setting(item) for item in getattr(args, "set", []))
+    if "n_units" in sets:
+        raise BcvtError("--set n_units: use --units (or n_units in --params)")
+    return params_from_dict(sets, p) if sets else p
+
+
+def read_params(args: argparse.Namespace) -> tuple[Params, dict]:
+    """The ``--params`` file's parameters (seed defaults without one) with every
+    ``--set`` applied, and the file's other tables."""
+    from .. import read_parameter_file
+
+    p, tables = read_parameter_file(args.params) if args.params else (Params(), {})
+    return apply_sets(p, args), tables
 
 
 def params_from_args(args: argparse.Namespace) -> Params:
-    return load_params(args.params)
+    return read_params(args)[0]
 
 
 def print_table(header: list[str], rows: np.ndarray, fmt: str = "{:.6g}") -> None:

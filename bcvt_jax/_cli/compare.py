@@ -60,6 +60,7 @@ def run(args) -> None:
     _common.require(0 < args.tolerance < 1, "--tolerance must be a fraction between 0 and 1")
     _common.require(args.torque_uncertainty >= 0, "--torque-uncertainty must not be negative")
     params, rig = load_rig(args.params)  # rig None: the defaults, warned of per raw log
+    params = _common.apply_sets(params, args)
     points = _points(args.run_sheet) if args.run_sheet else {}
     logs = [read_log(path, rig=rig, params=params, **points.get(Path(path).name, {}))
             for path in args.logs]

@@ -73,20 +73,15 @@ def run(args) -> int | None:
         OBJECTIVES,
         RESULTS,
         Constraints,
-        Params,
         design,
         design_figure,
         improve,
-        read_parameter_file,
         read_target,
         save_params,
     )
     from .._optimise.freeparams import expand_free, param_value
 
-    if args.params:
-        start, tables = read_parameter_file(args.params)
-    else:
-        start, tables = Params(), {}
+    start, tables = _common.read_params(args)
     constraints = Constraints.from_table(_constraint_table(tables.get("constraints", {}),
                                                            args.constraint))
     target = read_target(args.target)

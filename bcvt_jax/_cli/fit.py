@@ -38,18 +38,16 @@ def run(args) -> None:
     matplotlib.use("Agg")
 
     from .. import (
-        Params,
         fit,
         fit_figure,
         prepare_logs,
         read_log,
-        read_parameter_file,
         rig_calibration,
         save_params,
     )
     from .._optimise.freeparams import expand_free, param_value
 
-    start, tables = read_parameter_file(args.params) if args.params else (Params(), {})
+    start, tables = _common.read_params(args)
     rig = rig_calibration(tables["rig"]) if "rig" in tables else None  # None: warned per raw log
     _common.require(args.starts >= 1, "--starts must be at least 1")
     _common.require(2 <= args.points <= 10_000, f"--points must be 2 .. 10000, got {args.points}")

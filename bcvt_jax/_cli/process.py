@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from .. import load_rig, read_log, write_processed
+from . import _common
 from ._common import add_output_options, add_params_option, figure_path, require, save_figure
 
 
@@ -40,6 +41,7 @@ def run(args: argparse.Namespace) -> None:
             "--savgol-window must be an odd number of at least 5")
     require(args.lowpass >= 0, "--lowpass must be 0 (off) or positive")
     params, rig = load_rig(args.params)
+    params = _common.apply_sets(params, args)
     print(f"reading {args.log} ...", flush=True)
     log = read_log(args.log, rig=rig, params=params, points_per_rev=args.points_per_rev,
                    lowpass=args.lowpass or None, savgol_window=args.savgol_window,

@@ -19,6 +19,7 @@ from .. import (
     write_processed,
     write_raw,
 )
+from . import _common
 from ._common import add_params_option, number_list, require
 
 
@@ -69,6 +70,7 @@ def run(args: argparse.Namespace) -> None:
             f"--rate {args.rate:g} Hz over {args.cycles} cycles at {min(args.rpm):g} rpm makes "
             f"{samples:.3g} samples; at most {MAX_SAMPLES:.0e} (lower --rate or --cycles)")
     params, rig = load_rig(args.params)
+    params = _common.apply_sets(params, args)
     torques = [float(params.brake_torque)] if args.torque is None else list(args.torque)
     require(all(t >= 0 for t in torques), "--torque values must not be negative")
     out = Path(args.out_dir)

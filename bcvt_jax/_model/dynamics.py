@@ -99,9 +99,12 @@ def bearing_drag(p: Params, wo):
     return tau * jnp.tanh(wo / p.w_reg)
 
 
-def brake_load(p: Params, wo):
-    """Coulomb brake torque [N m], ``brake_torque * tanh(wo / w_reg)``."""
-    return p.brake_torque * jnp.tanh(wo / p.w_reg)
+def output_load(p: Params, wo):
+    """Load torque on the output [N m]: the Coulomb brake ``brake_torque *
+    tanh(wo / w_reg)``, a viscous load ``load_viscous * wo`` and a fan or pump
+    ``load_fan * wo |wo|`` (all resisting; zero but the brake's at rest)."""
+    return (p.brake_torque * jnp.tanh(wo / p.w_reg) + p.load_viscous * wo
+            + p.load_fan * wo * jnp.abs(wo))
 
 
 class Torques(eqx.Module):
@@ -111,7 +114,9 @@ class Torques(eqx.Module):
         spring: spring torque on each housing (= torque the clevis delivers).
         clutch: sprag clutch torque from each housing to the output.
         ground: grounded one-way clutch torque on the output.
-        brake, bearing: brake and bearing drag on the output (resisting).
+        brake: the load on the output (:func:`output_load`: the brake, a viscous
+            and a fan load; resisting).
+        bearing: bearing drag on the output (resisting).
     """
 
     spring: jnp.ndarray
@@ -135,7 +140,7 @@ def torques(p: Params, drive: Drive, t, y) -> Torques:
         spring=spring_torque(p, th4k - ths, w4k - ws),
         clutch=p.kappa_sprag * ramp(ws - wo, p.sprag_eps),
         ground=p.kappa_ground * ramp(-wo, p.sprag_eps),
-        brake=brake_load(p, wo),
+        brake=output_load(p, wo),
         bearing=bearing_drag(p, wo),
     )
 
@@ -146,7 +151,7 @@ def vector_field(t, y, args):
     _, ws, _, wo = split_state(p, y)
     tq = torques(p, drive, t, y)
     dws = (tq.spring - tq.clutch) / p.J_sprag
-    dwo = (jnp.sum(tq.clutch) - tq.brake - tq.bearing + tq.ground) / p.J_out
+    dwo = (jnp.sum(tq.clutch) - tq.brake - tq.bearing + tq.ground) / (p.J_out + p.J_load)
     return jnp.concatenate([ws, dws, wo[None], dwo[None]])
 
 

@@ -53,6 +53,10 @@ class Params(eqx.Module):
         w_reg: speed below which Coulomb brake and bearing drag are
             regularised (tanh) [rad/s].
         brake_torque: sliding torque of the disc brake [N m].
+        load_viscous: viscous load on the output, torque ``load_viscous * wo``
+            [N m s/rad] (a generator, a viscous coupling).
+        load_fan: fan or pump load, torque ``load_fan * wo |wo|`` [N m s^2/rad^2].
+        J_load: inertia of the driven machine, on the output shaft [kg m^2].
         bearing_tau0, bearing_tau_sat: bearing drag at rest and above
             ``bearing_w_sat`` [N m]; linear in between.
         bearing_w_sat: speed where bearing drag saturates [rad/s].
@@ -86,6 +90,9 @@ class Params(eqx.Module):
     sprag_eps: jnp.ndarray = _p(1e-4)
     w_reg: jnp.ndarray = _p(1e-3)
     brake_torque: jnp.ndarray = _p(0.0)
+    load_viscous: jnp.ndarray = _p(0.0)
+    load_fan: jnp.ndarray = _p(0.0)
+    J_load: jnp.ndarray = _p(0.0)
     bearing_tau0: jnp.ndarray = _p(0.09)
     bearing_tau_sat: jnp.ndarray = _p(0.1787)
     bearing_w_sat: jnp.ndarray = _p(8.0)
@@ -139,7 +146,9 @@ UNITS = {
                      "beam_length", "sprag_com_offset"], "m"),
     "J_sprag": "kg m^2", "J_out": "kg m^2", "k_spring": "N m/rad", "c_spring": "N m s/rad",
     "kappa_sprag": "N m s/rad", "kappa_ground": "N m s/rad", "sprag_eps": "rad/s",
-    "w_reg": "rad/s", "brake_torque": "N m", "bearing_tau0": "N m", "bearing_tau_sat": "N m",
+    "w_reg": "rad/s", "brake_torque": "N m", "load_viscous": "N m s/rad",
+    "load_fan": "N m s^2/rad^2", "J_load": "kg m^2", "bearing_tau0": "N m",
+    "bearing_tau_sat": "N m",
     "bearing_w_sat": "rad/s", "joint_friction": "-", "beam_E": "Pa", "sprag_mass": "kg",
     "spring_deflection": "rad", "spring_torque": "N m", "n_units": "-",
 }
@@ -147,8 +156,9 @@ UNITS = {
 _POSITIVE = {"r1", "r2", "r3", "r4", "J_sprag", "J_out", "k_spring", "kappa_sprag",
              "kappa_ground", "sprag_eps", "w_reg", "bearing_w_sat", "beam_E", "beam_width",
              "beam_thickness", "beam_length"}
-_NONNEGATIVE = {"c_spring", "brake_torque", "bearing_tau0", "bearing_tau_sat",
-                "joint_friction", "joint_radius", "sprag_mass", "sprag_com_offset"}
+_NONNEGATIVE = {"c_spring", "brake_torque", "load_viscous", "load_fan", "J_load",
+                "bearing_tau0", "bearing_tau_sat", "joint_friction", "joint_radius",
+                "sprag_mass", "sprag_com_offset"}
 
 # Tables a parameter file may hold besides [params]; their contents belong to
 # the modules that use them (rig calibration, fit results, design settings).

@@ -17,9 +17,11 @@ output shaft is ``(tho, wo)``. The modes are
   negative);
 * unit FREE: clutch torque 0, ``J_sprag dws_i/dt = T_spring_i``; it engages when
   ``ws_i`` reaches ``wo`` from below;
-* output MOVING: ``(J_out + n_locked J_sprag) dwo/dt = sum_locked T_spring
-  - brake_torque - tau(wo)``, bearing drag ``tau`` = ``bearing_tau0`` at rest,
-  linear to ``bearing_tau_sat`` at ``bearing_w_sat``, flat above; it stops when
+* output MOVING: ``(J_out + J_load + n_locked J_sprag) dwo/dt = sum_locked T_spring
+  - load(wo) - tau(wo)``, the load ``brake_torque + load_viscous wo + load_fan wo²``
+  (the parameters' loads beyond the brake default to 0), bearing drag ``tau`` =
+  ``bearing_tau0`` at rest, linear to ``bearing_tau_sat`` at ``bearing_w_sat``, flat
+  above; it stops when
   ``wo`` falls to 0 (the grounded one-way clutch never lets it turn backwards);
 * output STUCK: ``wo = 0``, held by the brake's static friction and the bearing
   (capacity ``brake_torque + bearing_tau0``) or the grounded clutch; it breaks
@@ -79,8 +81,9 @@ class EnergyBalance:
     """Energy flows over a time window [J].
 
     ``crank_work`` is what the rigid clevises put into the springs; it equals
-    the dissipation in brake, bearing and spring damping plus the change in
-    stored energy (spring potential + kinetic energy of housings and output).
+    the dissipation in the load (``brake``: brake, viscous and fan), bearing and
+    spring damping plus the change in stored energy (spring potential + kinetic
+    energy of housings and output).
     """
 
     crank_work: float
@@ -108,7 +111,11 @@ class _Model:
             "r1", "r2", "r3", "r4", "J_sprag", "J_out", "k_spring", "c_spring",
             "bearing_tau0", "bearing_tau_sat", "bearing_w_sat")}
         self.r1, self.r2, self.r3, self.r4 = f["r1"], f["r2"], f["r3"], f["r4"]
-        self.J_s, self.J_o = f["J_sprag"], f["J_out"]
+        self.J_s = f["J_sprag"]
+        self.J_o = f["J_out"] + float(params.get("J_load", 0.0))  # the driven machine's too
+        # loads beyond the brake: viscous c_v wo and fan c_f wo |wo| (zero at rest)
+        self.c_v = float(params.get("load_viscous", 0.0))
+        self.c_f = float(params.get("load_fan", 0.0))
         self.k, self.c = f["k_spring"], f["c_spring"]
         curve = params.get("spring_deflection")
         self.curve = None if curve is None else (
@@ -173,6 +180,10 @@ class _Model:
             total += knots[j] + 0.5 * (ts[j] + t_a) * (a - xs[j])
         return total
 
+    def load(self, w: float) -> float:
+        """Brake, viscous and fan load on the turning output [N m] (``w > 0``)."""
+        return self.brake + self.c_v * w + self.c_f * w * abs(w)
+
     def tau(self, w: float) -> float:
         """Bearing drag magnitude [N m] at speed ``w``."""
         return self.tau0 + (self.tau_sat - self.tau0) * min(abs(w) / self.w_sat, 1.0)
@@ -187,7 +198,7 @@ class _Model:
         if mode.stuck:
             a = 0.0
         else:
-            a = (T[L].sum() - self.brake - self.tau(y[2 * n + 1])) / (
+            a = (T[L].sum() - self.load(y[2 * n + 1]) - self.tau(y[2 * n + 1])) / (
                 self.J_o + L.sum() * self.J_s)
         Tc = np.where(L, T - self.J_s * a, 0.0)
         return T, th4, w4, a, Tc
@@ -202,7 +213,7 @@ class _Model:
         dy[2 * n] = wo
         dy[2 * n + 1] = a
         dy[2 * n + 2] = np.dot(T, w4)
-        dy[2 * n + 3] = self.brake * wo
+        dy[2 * n + 3] = self.load(wo) * wo
         dy[2 * n + 4] = self.tau(wo) * wo
         dy[2 * n + 5] = self.c * np.dot(w4 - ws, w4 - ws)
         return dy
