@@ -38,7 +38,10 @@ MUTATIONS = {
                        "return elastic + 1.02 * p.c_spring * rate"),
     "J_sprag x1.02": (DYN, "dws = (tq.spring - tq.clutch) / p.J_sprag",
                       "dws = (tq.spring - tq.clutch) / (1.02 * p.J_sprag)"),
-    "J_out x1.02": (DYN, "+ tq.ground) / p.J_out", "+ tq.ground) / (1.02 * p.J_out)"),
+    "J_out x1.02": (DYN, "+ tq.ground) / (p.J_out + p.J_load)",
+                    "+ tq.ground) / (1.02 * p.J_out + p.J_load)"),
+    "J_load x1.02": (DYN, "+ tq.ground) / (p.J_out + p.J_load)",
+                     "+ tq.ground) / (p.J_out + 1.02 * p.J_load)"),
     "bearing_tau0 x1.02": (DYN, "tau = p.bearing_tau0 + (p.bearing_tau_sat - p.bearing_tau0)",
                            "tau = 1.02 * p.bearing_tau0 + (p.bearing_tau_sat - 1.02 * "
                            "p.bearing_tau0)"),
@@ -46,8 +49,11 @@ MUTATIONS = {
                               "(1.02 * p.bearing_tau_sat - p.bearing_tau0) * frac"),
     "bearing_w_sat x1.02": (DYN, "jnp.abs(wo) / p.bearing_w_sat",
                             "jnp.abs(wo) / (1.02 * p.bearing_w_sat)"),
-    "brake_torque x1.02": (DYN, "return p.brake_torque * jnp.tanh",
-                           "return 1.02 * p.brake_torque * jnp.tanh"),
+    "brake_torque x1.02": (DYN, "return (p.brake_torque * jnp.tanh",
+                           "return (1.02 * p.brake_torque * jnp.tanh"),
+    "load_viscous x1.02": (DYN, "+ p.load_viscous * wo", "+ 1.02 * p.load_viscous * wo"),
+    "load_fan x1.02": (DYN, "+ p.load_fan * wo * jnp.abs(wo)",
+                       "+ 1.02 * p.load_fan * wo * jnp.abs(wo)"),
     **{f"{r} x1.02 (dynamic model's linkage)": (
         DYN, "th4, k24 = rocker_motion(p, th2 + unit_phases(p.n_units))",
         f"th4, k24 = rocker_motion(p.replace({r}=1.02 * p.{r}), th2 + unit_phases(p.n_units))")
@@ -138,12 +144,22 @@ def main():
     ap.add_argument("--only", help="comma-separated mutation names (default: all)")
     ap.add_argument("--jobs", type=int, default=2, help="pytest-xdist workers")
     ap.add_argument("--out", default="out/mutations.md")
+    ap.add_argument("--check", action="store_true",
+                    help="only check that every mutation applies to today's source")
     args = ap.parse_args()
     names = args.only.split(",") if args.only else list(MUTATIONS)
     unknown = [n for n in names if n not in MUTATIONS]
     if unknown:
         raise SystemExit(f"unknown mutation(s): {', '.join(unknown)}; "
                          f"known: {', '.join(MUTATIONS)}")
+    if args.check:
+        for name in names:
+            file, old, _ = MUTATIONS[name]
+            count = (ROOT / file).read_text().count(old)
+            if count != 1:
+                raise SystemExit(f"mutation {name!r}: {old!r} occurs {count} times in {file}")
+        print(f"all {len(names)} mutations apply")
+        return
     rows, caught_by = [], {}
     with tempfile.TemporaryDirectory(prefix="bcvt-mutation-") as tmp:
         cache = Path(tmp) / "cache"
