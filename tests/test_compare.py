@@ -60,9 +60,14 @@ def test_model_ratio_is_the_settled_ratio_and_misses_are_explained(capsys):
     i = POINTS.index("600rpm_7Nm")
     assert cmp.relative_difference[i] < -0.05
     assert abs(cmp.torque_offset[i]) < 0.03
-    h = 0.005  # the sensitivity is the model's own slope at that point
+    # the sensitivity is the model's forward difference over TORQUE_STEP (0.005 N m),
+    # here from the library's settled ratio: two programs, each settled to about 1e-6
+    # of the ratio, whose quotient over the step amplifies that to 1e-4 of the slope
+    # (measured 1.2e-4); 5e-4. (The curve is strongly curved here: the backward
+    # difference is 7 % steeper.)
+    h = 0.005
     slope = (bcvt.steady_speed_ratio(p, cmp.rpm[i], cmp.brake_torque[i] + h) - want[i]) / h
-    assert cmp.ratio_per_torque[i] == pytest.approx(float(slope), rel=1e-4)
+    assert cmp.ratio_per_torque[i] == pytest.approx(float(slope), rel=5e-4)
 
 
 def test_seed_parameters_miss_the_unloaded_logs(tmp_path, capsys):

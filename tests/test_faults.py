@@ -27,7 +27,10 @@ def test_a_signal_at_any_moment_ends_the_run_cleanly(tmp_path, sig, delay):
     proc = subprocess.Popen(
         [*BCVT, "simulate", "--rpm", "300", "--torque", "2.5", "--out", str(out / "s.csv")],
         env=dict(os.environ, BCVT_CACHE_DIR=str(cache)), stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE, text=True)
+        stderr=subprocess.PIPE, text=True,
+        # as from a terminal, whatever started the tests: a shell starts background jobs
+        # with SIGINT ignored, and a child keeps that (so bcvt rightly does too)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     time.sleep(delay)
     proc.send_signal(sig)
     sent = time.perf_counter()
