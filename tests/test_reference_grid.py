@@ -100,6 +100,26 @@ def test_seed_facts_hold_in_model_and_reference(grid):
         assert r[600.0, 7.0] < max(r[a, 7.0] for a in speeds)
 
 
+def _match_reference(p, points, t_end, tol, ripple=0.0):
+    """Assert that the settled ratio and the 3 s transient of ``simulate`` at
+    ``points`` ((rpm, torque), ...) lie within ``tol`` of the reference's, run to
+    ``t_end`` and settled there to 1e-6 between its last two revolutions; return
+    the simulation and the reference's settled ratios."""
+    s = simulate(p, *(np.array(x) for x in zip(*points)), duration=3.0, n_samples=2,
+                 ripple=ripple)
+    settled, window = [], []
+    for r, t in points:
+        h = simulate_hard(p.to_dict(), r, t, t_end, rtol=1e-8, atol=1e-10, ripple=ripple)
+        c = h.cycle_speed_ratios()
+        assert abs(c[-1] / c[-2] - 1) < 1e-6
+        settled.append(c[-1])
+        window.append(c[int(np.floor(3.0 / h.period + 1e-9)) - 1])
+    for got, want in ((s.speed_ratio, settled), (s.window_speed_ratio, window)):
+        rel = np.asarray(got) / np.array(want) - 1
+        assert np.max(np.abs(rel)) < tol, np.round(100 * rel, 3)
+    return s, np.array(settled)
+
+
 #: A stiffening spring (the seed's linear rate to 0.05 rad, then stiffer), and a
 #: 3 % once-per-turn crank-speed ripple (the seed measured within +-3 %).
 CURVE = dict(spring_deflection=[0.0, 0.05, 0.1, 0.2],
@@ -114,21 +134,10 @@ def test_tabulated_spring_and_crank_ripple_match_the_reference(case):
     runs 6 s, settled there to 1e-6 between its last two revolutions."""
     p = Params(**CURVE) if case == "tabulated spring" else Params()
     ripple = 0.03 if case == "crank ripple" else 0.0
-    rpm, torque = (np.array(x) for x in zip(*POINTS))
-    s = simulate(p, rpm, torque, duration=3.0, n_samples=2, ripple=ripple)
-    settled, window = [], []
-    for r, t in POINTS:
-        h = simulate_hard(p.to_dict(), r, t, 6.0, rtol=1e-8, atol=1e-10, ripple=ripple)
-        c = h.cycle_speed_ratios()
-        assert abs(c[-1] / c[-2] - 1) < 1e-6
-        settled.append(c[-1])
-        window.append(c[int(np.floor(3.0 / h.period + 1e-9)) - 1])
-    for got, want in ((s.speed_ratio, settled), (s.window_speed_ratio, window)):
-        rel = np.asarray(got) / np.array(want) - 1
-        assert np.max(np.abs(rel)) < LOADED, np.round(100 * rel, 3)
+    _, settled = _match_reference(p, POINTS, 6.0, LOADED, ripple=ripple)
     if case == "tabulated spring":  # and the curve matters here: not the linear spring's
         lin = np.array([REF[1, r, t]["speed_ratio"] for r, t in POINTS])
-        assert np.max(np.abs(np.array(settled) / lin - 1)) > 10 * LOADED
+        assert np.max(np.abs(settled / lin - 1)) > 10 * LOADED
 
 
 LOADS = {  # beyond the brake: a fan (2.6 N m at 600 rpm unloaded's 36 rad/s) and a
@@ -146,20 +155,9 @@ def test_loads_match_the_reference(case):
     (a factor 5): a load law 2 % off moves these ratios by 0.2-0.8 %."""
     p = Params(**LOADS[case])
     points = ((300.0, 0.0), (450.0, 2.5), (600.0, 0.0))
-    rpm, torque = (np.array(x) for x in zip(*points))
-    s = simulate(p, rpm, torque, duration=3.0, n_samples=2)
-    settled, window = [], []
-    for r, t in points:
-        h = simulate_hard(p.to_dict(), r, t, 8.0, rtol=1e-8, atol=1e-10)
-        c = h.cycle_speed_ratios()
-        assert abs(c[-1] / c[-2] - 1) < 1e-6
-        settled.append(c[-1])
-        window.append(c[int(np.floor(3.0 / h.period + 1e-9)) - 1])
-    for got, want in ((s.speed_ratio, settled), (s.window_speed_ratio, window)):
-        rel = np.asarray(got) / np.array(want) - 1
-        assert np.max(np.abs(rel)) < 1e-3, np.round(100 * rel, 3)
+    s, settled = _match_reference(p, points, 8.0, 1e-3)
     # the load matters here: the unloaded seed's ratios are far from these
     free = np.array([REF[1, r, t]["speed_ratio"] for r, t in points])
-    assert np.max(np.abs(np.array(settled) / free - 1)) > 10 * LOADED
+    assert np.max(np.abs(settled / free - 1)) > 10 * LOADED
     # and the table's output power is the load's: mean of (brake + load) * wo
     assert np.all(np.asarray(s.output_power) > 0)
