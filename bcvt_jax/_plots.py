@@ -299,7 +299,8 @@ def sweep_figure(result, *, max_points: int = 6):
     """A sweep (:class:`~bcvt_jax.SweepResult`) over one or two varied parameters:
     with one, speed ratio against it, a line per operating point; with two, a map of
     the speed ratio over both, a panel per operating point (at most ``max_points``).
-    Unsettled points (period-2 or not settled) are crossed; failed ones left blank."""
+    Unsettled points (no stable orbit of one or two revolutions) are crossed; failed
+    ones left blank."""
     d = result.designs
     names, values = list(d.names), np.asarray(d.values)
     ratio, settled = np.asarray(result.speed_ratio), np.asarray(result.settled)
@@ -371,8 +372,9 @@ def simulate_figure(rpm, brake_torque, speed_ratio, *, settled=None, window_spee
                     params: Params | None = None):
     """Settled speed ratio against input speed, one line per brake torque.
 
-    ``settled`` (0/1 per point) crosses the points with no stable period-1 orbit
-    (the rig shows a period-2 or unsettled response there); ``window_speed_ratio``
+    ``settled`` (0/1 per point) crosses the points with no stable periodic orbit
+    (of one or two revolutions: the rig shows an unsettled response there);
+    ``window_speed_ratio``
     adds the ratio over the last cycle of the run from rest (dashed: what a short
     test shows before the spring settles); ``params`` marks the crank speeds where
     a harmonic of the crank frequency meets the free housing's resonance
@@ -391,8 +393,8 @@ def simulate_figure(rpm, brake_torque, speed_ratio, *, settled=None, window_spee
             bad = np.asarray(settled)[m][order] == 0
             ax.plot(r[bad], y[bad], "x", color="k", ms=9, mew=1.5)
     if settled is not None and np.any(np.asarray(settled) == 0):
-        ax.plot([], [], "x", color="k", ms=9, mew=1.5, label="not settled (period-2 or\n"
-                "unsettled: no stable period-1 orbit)")
+        ax.plot([], [], "x", color="k", ms=9, mew=1.5, label="not settled (no stable\n"
+                "orbit of 1 or 2 revolutions)")
     if window_speed_ratio is not None:
         ax.plot([], [], "--", color="0.3", lw=1, label="last cycle of the run from rest")
     if params is not None:

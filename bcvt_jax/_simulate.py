@@ -232,18 +232,23 @@ class Simulation(eqx.Module):
             run [-] (still transient where the spring settles slowly).
 
     Periodic steady state (``steady=True``):
-        speed_ratio: output / crank rotation over one settled cycle [-].
-        settled: True where the orbit is stable (multiplier < 1) and found.
-        multiplier: largest Floquet multiplier modulus [-] (>= 1: the rig would
-            show a period-2 or unsettled response, not this orbit).
-        cycle: :class:`Trace` over one steady crank cycle, ``samples_per_cycle + 1``
-            samples from t = 0 (crank at ``phase``) to one period.
+        speed_ratio: output / crank rotation over the settled orbit's period [-].
+        settled: True where a stable periodic orbit was found (``period`` > 0).
+        period: the settled orbit's period in crank revolutions: 1, 2 where the
+            period-1 orbit has lost its stability by period doubling, 0 where no
+            stable periodic orbit was found (then the other outputs are those of
+            the unstable period-1 orbit, which the rig would not show) [-].
+        multiplier: largest Floquet multiplier modulus of the map over that
+            period [-] (< 1: stable).
+        cycle: :class:`Trace` over the orbit's period (one crank revolution, two
+            past a period doubling), ``samples_per_cycle + 1`` samples from
+            t = 0 (crank at ``phase``).
         engage_angle, release_angle: crank angle of each unit's own throw [deg,
             0..360) where its clutch engages (torque rises above
             ``kappa_sprag * sprag_eps``) after the bottom of the rocker stroke, and
             where it next releases; NaN for a unit that never engages/releases.
         engaged_fraction: fraction of the cycle each clutch is engaged [-].
-        n_engagements: engagements per cycle of each clutch [-].
+        n_engagements: engagements per crank revolution of each clutch [-].
         output_torque: mean brake torque as it acts on the output [N m].
         output_torque_max: its peak [N m].
         link_force_max: peak |F3| of each coupler [N].
@@ -265,6 +270,7 @@ class Simulation(eqx.Module):
     window_speed_ratio: jnp.ndarray
     speed_ratio: jnp.ndarray | None = None
     settled: jnp.ndarray | None = None
+    period: jnp.ndarray | None = None
     multiplier: jnp.ndarray | None = None
     cycle: Trace | None = None
     engage_angle: jnp.ndarray | None = None
@@ -340,7 +346,8 @@ def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
     if not steady:
         return out, result
     orb = orbit(p, drive, o)
-    tc = jnp.linspace(0.0, T, samples_per_cycle + 1)
+    m = orb.revolutions  # the settled cycle: one revolution, or two past a period doubling
+    tc = jnp.linspace(0.0, m * T, samples_per_cycle + 1)
     cyc, result_c = run(p, drive, to_state(p, drive, orb.x, 0.0), tc, o)
     eng = engagement(p, cyc)
     o2, o4, casing = bearing_loads(p, cyc)
@@ -349,12 +356,13 @@ def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
     power_in = jnp.mean(total_in * w2)
     power_out = jnp.mean(cyc.brake_torque[:-1] * cyc.wo[:-1])
     out.update(
-        speed_ratio=cyc.tho[-1] / (2 * jnp.pi),
-        settled=~failed(orb.result) & (orb.multiplier < 1.0),
+        speed_ratio=cyc.tho[-1] / (2 * jnp.pi * m),
+        settled=orb.period > 0,
+        period=orb.period,
         multiplier=orb.multiplier,
         cycle=cyc,
         engage_angle=eng[0], release_angle=eng[1], engaged_fraction=eng[2],
-        n_engagements=eng[3],
+        n_engagements=eng[3] / m,
         output_torque=jnp.mean(cyc.brake_torque[:-1]),
         output_torque_max=jnp.max(cyc.brake_torque),
         link_force_max=jnp.max(jnp.abs(cyc.link_force), axis=0),

@@ -86,8 +86,9 @@ class SweepResult:
         rpm, brake_torque: operating points, shape ``(m,)`` [rev/min, N m].
         speed_ratio: shape ``(n, m)``, NaN where the model failed [-].
         settled: shape ``(n, m)``, True where the ratio is a settled steady state
-            (dynamic model: a stable periodic orbit, largest Floquet multiplier
-            below 1; else the rig shows a period-2 or unsettled response).
+            (dynamic model: a stable periodic orbit of one or two crank
+            revolutions, largest Floquet multiplier below 1; else the rig shows an
+            unsettled response).
         model: ``"dynamic"`` or ``"pseudostatic"``.
         result: :class:`~bcvt_jax.RESULTS` of every pair, shape ``(n, m)``.
     """
@@ -236,7 +237,7 @@ def _dynamic(p: Params, rpm, brake_torque, **opts):
     drive_opts, o = split_options(opts)
     orb, _, r, result = settle(*operating_point(p, rpm, brake_torque, drive_opts), o)
     bad = failed(result)
-    return jnp.where(bad, jnp.nan, r), ~bad & (orb.multiplier < 1.0), result
+    return jnp.where(bad, jnp.nan, r), ~bad & (orb.period > 0), result
 
 
 def _model_fn(model: str, opts: tuple):

@@ -29,10 +29,10 @@ UNLOADED = 5e-4
 #: transients settle within the 3 s and take LOADED.
 TRANSIENT_UNLOADED = 0.015
 #: Points whose orbit the package does not find settled, though the reference
-#: settles there: four units unloaded at 600 rpm (the drivetrain issue, #16: an
-#: orbit search from a run-up that ends far from the orbit). The package says so
-#: (``settled`` False, the command's warning); a point not listed here fails.
-KNOWN_UNSETTLED = {(4, 600.0, 0.0)}
+#: settles there (none since the orbit search's Broyden steps, which found four
+#: units unloaded at 600 rpm). The package says so (``settled`` False, the
+#: command's warning); a point not listed here fails.
+KNOWN_UNSETTLED: set[tuple[int, float, float]] = set()
 
 
 @pytest.fixture(scope="module", params=[1, 2, 4], ids=lambda u: f"{u}units")

@@ -26,7 +26,9 @@ COLUMNS = [
     ("brake_torque", "brake sliding torque [N m]"),
     ("speed_ratio", "output/crank rotation over a settled cycle [-]"),
     ("window_speed_ratio", "the same over the last crank cycle of the run from rest [-]"),
-    ("settled", "1 if the periodic orbit is stable (else period-2/unsettled) [-]"),
+    ("settled", "1 if a stable periodic orbit was found [-]"),
+    ("period", "its period in crank revolutions: 1, 2 (past a period doubling), 0 if none "
+               "was found [-]"),
     ("multiplier", "largest Floquet multiplier modulus [-]"),
     ("engage_angle", "crank angle where unit 1's clutch engages [deg]"),
     ("release_angle", "crank angle where it releases [deg]"),
@@ -124,11 +126,18 @@ def run(args: argparse.Namespace) -> int | None:
     header = [c for c, _ in COLUMNS]
     if args.out:
         write_csv(args.out, header, rows)
-    print_table(header[:6], rows[:, :6])
-    unsettled = (rows[:, 4] == 0) & ~bad
+    print_table(header[:7], rows[:, :7])
+    col = {c: k for k, (c, _) in enumerate(COLUMNS)}
+    unsettled = (rows[:, col["settled"]] == 0) & ~bad
     if unsettled.any():
-        print(f"note: {int(unsettled.sum())} point(s) have no stable period-1 orbit "
-              "(settled = 0): the response there is period-2 or not settled")
+        print(f"note: {int(unsettled.sum())} point(s) have no stable periodic orbit of one or "
+              "two revolutions (settled = 0, period = 0; their columns are the unstable "
+              "period-1 orbit's): the response there is not periodic, or the orbit search "
+              "ran out of iterations")
+    doubled = rows[:, col["period"]] == 2
+    if doubled.any():
+        print(f"note: {int(doubled.sum())} point(s) settle on a period-2 orbit (period = 2): "
+              "their speed ratio is the mean over two crank revolutions")
     _resonance_note(p, rpm)
     if args.plot is not None:
         _plot(rows, plot_path(args), p, window=args.plot_window)

@@ -30,13 +30,14 @@ from .._model.params import Params
 from .solve import Options, period, solve
 
 
-def cycle_map(x, p: Params, drive: Drive, o: Options, forward_mode: bool = False):
-    """One crank revolution from t = 0: ``(next reduced state, output advance [rad],
-    result)``."""
-    T = period(drive)
-    ys, result = solve(p, drive, to_state(p, drive, x, 0.0), T, T[None], o, forward_mode)
+def cycle_map(x, p: Params, drive: Drive, o: Options, forward_mode: bool = False,
+              revolutions=1):
+    """``revolutions`` crank revolutions (1 or 2, may be traced) from t = 0:
+    ``(next reduced state, output advance [rad], result)``."""
+    t1 = revolutions * period(drive)
+    ys, result = solve(p, drive, to_state(p, drive, x, 0.0), t1, t1[None], o, forward_mode)
     y1 = ys[-1]
-    return to_reduced(p, drive, y1, T), y1[2 * p.n_units], result
+    return to_reduced(p, drive, y1, t1), y1[2 * p.n_units], result
 
 
 class Orbit(eqx.Module):
@@ -47,9 +48,11 @@ class Orbit(eqx.Module):
             deflections ``th4k - ths`` [rad] (n), housing speeds [rad/s] (n),
             output speed [rad/s].
         residual: max |map(x) - x| / (1 + |x|) at the solution [-].
-        multiplier: largest modulus of the Floquet multipliers [-]; < 1 is a
-            stable (settled) orbit.
-        newton_steps: Newton iterations used.
+        multiplier: largest modulus of the Floquet multipliers [-] (of the map
+            over ``revolutions``); < 1 is a stable (settled) orbit.
+        newton_steps: iterations with an exact Jacobian used.
+        revolutions: the orbit's period in crank revolutions: 1, or 2 where the
+            period-1 orbit lost its stability by period doubling.
         result: :class:`~bcvt_jax.RESULTS` (``no_orbit`` or ``solver_failed`` on failure).
     """
 
@@ -57,23 +60,53 @@ class Orbit(eqx.Module):
     residual: jnp.ndarray
     multiplier: jnp.ndarray
     newton_steps: jnp.ndarray
+    revolutions: jnp.ndarray
     result: RESULTS
 
+    @property
+    def period(self):
+        """1 or 2 for a stable orbit of that many revolutions, 0 where no stable
+        periodic orbit was found [-]."""
+        return jnp.where(~failed(self.result) & (self.multiplier < 1.0), self.revolutions, 0)
 
-def _map_and_jacobian(x, p, drive, o):
-    f = lambda z: cycle_map(z, p, drive, o, forward_mode=True)[0]  # noqa: E731
+
+def _map_and_jacobian(x, p, drive, o, revolutions=1):
+    f = lambda z: cycle_map(z, p, drive, o, True, revolutions)[0]  # noqa: E731
     fx, jac = jax.vmap(lambda v: jax.jvp(f, (x,), (v,)), out_axes=(None, 0))(jnp.eye(x.size))
     return fx, jac.T
 
 
-def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]:
-    """Newton shooting from a run up of ``warmup_cycles`` revolutions; returns the
-    orbit and the map's Jacobian there (no gradients: see :func:`orbit`).
+#: From this many sprag units on, Broyden's update carries the orbit search's
+#: Jacobian between exact ones: an exact Jacobian of the revolution map costs
+#: ``2 n + 1`` forward-mode passes through a revolution, a Broyden step one plain
+#: revolution. Below it Newton's method with exact Jacobians is as fast, and the
+#: fits' and designs' programs stay without the extra loop.
+QUASI_NEWTON_UNITS = 3
 
-    The run up only needs to get near the orbit, so it uses loose tolerances.
-    The map is only as smooth as the adaptive solver's error (~1e-5 in x at
-    rtol 1e-7), so Newton stops at ``newton_tol`` or once it stagnates below
-    ``accept_tol``; the best iterate is kept.
+
+def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]:
+    """Shooting from a run up of ``warmup_cycles`` revolutions; returns the orbit
+    and the Jacobian of the map over its period there (no gradients: see
+    :func:`orbit`).
+
+    Each outer iteration evaluates the map and its exact Jacobian and takes a
+    Newton step. From :data:`QUASI_NEWTON_UNITS` units on, Broyden steps follow
+    (one plain revolution each, the Jacobian updated from the step) until they
+    converge or stagnate; the next outer iteration then checks the point with the
+    exact Jacobian (which the orbit's stability and derivatives need) and goes on
+    from there if it is not yet the orbit. The run up only needs to get near the
+    orbit, so it uses loose tolerances. The map is only as smooth as the
+    adaptive solver's error (~1e-5 in x at rtol 1e-7), so the search stops at
+    ``newton_tol`` or once it stagnates below ``accept_tol``; the best iterate
+    (of those with an exact Jacobian) is kept. ``newton_steps`` bounds the
+    iterations of either kind.
+
+    Period doubling: where the period-1 orbit found has a real multiplier
+    beyond -1 (``det(I + map_x) < 0``), the search starts again from the run up's
+    end on the two-revolution map, with the period-1 orbit deflated (the Newton
+    step divided by ``1 - g.dx``, ``g`` the gradient of ``log(1/|x - x1|^2 + 1)``,
+    so that the search cannot return to it). Where that search finds nothing, the
+    period-1 orbit is returned.
     """
     p, drive = jax.lax.stop_gradient((p, drive))
     T = period(drive)
@@ -83,39 +116,102 @@ def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]
     x0 = to_reduced(p, drive, ys[-1], k * T)
     scale = 1.0 + jnp.abs(x0)
     n = x0.size
+    eye = jnp.eye(n)
+    residual = lambda x, fx: jnp.max(jnp.abs(fx - x) / scale)  # noqa: E731
 
-    def cond(c):
-        x, res, best, i, bad, stalled = c
-        return (i < o.newton_steps) & (best[1] > o.newton_tol) & ~bad & ~stalled
-
-    def body(c):
-        x, res_prev, best, i, bad, _ = c
-        fx, jac = _map_and_jacobian(x, p, drive, o)
-        r = fx - x
-        res = jnp.max(jnp.abs(r) / scale)
-        better = res < best[1]
-        best = jax.tree.map(lambda a, b: jnp.where(better, a, b), (x, res, jac), best)
+    def step(x, fx, b, c):
         # damped least squares: a neutral direction (multiplier 1, e.g. an output
         # coasting on saturated drag through a cycle without engagement) gets no step
-        a = jac - jnp.eye(n)
+        a = b - eye
         ata = a.T @ a
-        dx = -jnp.linalg.solve(ata + 1e-12 * jnp.trace(ata) * jnp.eye(n), a.T @ r)
+        dx = -jnp.linalg.solve(ata + 1e-12 * jnp.trace(ata) * eye, a.T @ (fx - x))
+        # deflation of the period-1 orbit on the two-revolution map
+        z = (x - c["root"]) / scale
+        zz = jnp.maximum(z @ z, 1e-300)
+        g = jnp.where(c["m"] == 2, -2 * z / (scale * zz * (1 + zz)), 0.0)
+        den = 1.0 - g @ dx
+        dx = dx / jnp.where(jnp.abs(den) < 0.05, jnp.where(den < 0, -0.05, 0.05), den)
         # damp steps much larger than the state's own size (far from the orbit)
         dx = dx * jnp.minimum(1.0, 0.5 / jnp.max(jnp.abs(dx) / scale))
         ok = jnp.all(jnp.isfinite(dx))
-        bad = bad | ~ok
-        stalled = (res < o.accept_tol) & (res > 0.3 * res_prev)
         # never hand a non-finite state to the solver (vmapped loops keep running)
-        return jnp.where(ok, x + dx, x), res, best, i + 1, bad, stalled
+        return jnp.where(ok, x + dx, x), dx, ok
 
-    best = (x0, jnp.asarray(jnp.inf), jnp.zeros((n, n)))
-    init = (x0, jnp.asarray(jnp.inf), best, jnp.asarray(0), failed(warmup), jnp.asarray(False))
-    _, _, (x, res, jac), steps, bad, _ = jax.lax.while_loop(cond, body, init)
+    def stalls(res, res_prev):
+        return (res < o.accept_tol) & (res > 0.3 * res_prev)
+
+    def broyden(x, fx, jac, outer):
+        """Broyden steps from ``x`` (the first Newton's, on the exact ``jac``):
+        ``(best iterate, False where no step was finite, whether they stagnated
+        near the orbit)``."""
+        def going(c):
+            x, fx, b, res, res_prev, best, i, ok = c
+            return (i < o.newton_steps) & (res > o.newton_tol) & ok & ~stalls(res, res_prev)
+
+        def body(c):
+            x, fx, b, res, _, best, i, _ = c
+            x1, dx, ok = step(x, fx, b, outer)
+            f1 = cycle_map(x1, p, drive, o, revolutions=outer["m"])[0]
+            ok = ok & jnp.all(jnp.isfinite(f1))
+            b1 = b + jnp.outer(f1 - fx - b @ dx, dx) / jnp.maximum(dx @ dx, 1e-300)
+            r1 = jnp.where(ok, residual(x1, f1), jnp.inf)
+            best = jax.tree.map(lambda u, v: jnp.where(r1 < best[1], u, v), (x1, r1), best)
+            keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+            return keep(x1, x), keep(f1, fx), keep(b1, b), r1, res, best, i + 1, ok
+
+        inf, true = jnp.asarray(jnp.inf), jnp.asarray(True)
+        c = (x, fx, jac, residual(x, fx), inf, (x, inf), jnp.asarray(0), true)
+        c = jax.lax.while_loop(going, body, c)
+        (x1, r1), res, res_prev, steps = c[5], c[3], c[4], c[6]
+        return x1, jnp.isfinite(r1) | (steps == 0), stalls(res, res_prev)
+
+    def searching(c):
+        return ((c["i"] < o.newton_steps) & (c["best"][1] > o.newton_tol) & ~c["bad"]
+                & ~c["stalled"])
+
+    def body(c):
+        x = c["x"]
+        fx, jac = _map_and_jacobian(x, p, drive, o, c["m"])
+        res = residual(x, fx)
+        best = jax.tree.map(lambda a, b: jnp.where(res < c["best"][1], a, b), (x, res, jac),
+                            c["best"])
+        # stagnation below accept_tol, from the last exact iterate or in the Broyden
+        # steps that led here (``near``)
+        stalled = stalls(res, c["res"]) | (c["near"] & (res < o.accept_tol))
+        if p.n_units >= QUASI_NEWTON_UNITS:
+            x1, ok, near = broyden(x, fx, jac, c)
+        else:
+            x1, _, ok = step(x, fx, jac, c)
+            near = c["near"]
+        c = dict(c, x=jnp.where(ok, x1, x), res=res, best=best, i=c["i"] + 1,
+                 total=c["total"] + 1, bad=c["bad"] | ~ok, stalled=stalled, near=near)
+        # a period-1 orbit with a real multiplier beyond -1: the two-revolution map
+        x1, res1, jac1 = c["best"]
+        flip = ((c["m"] == 1) & ~searching(c) & ~c["bad"] & (res1 <= o.accept_tol)
+                & (jnp.linalg.det(eye + jac1) < 0))
+        again = dict(c, x=x0, res=jnp.asarray(jnp.inf), best=(x0, jnp.asarray(jnp.inf), 0 * jac1),
+                     i=jnp.asarray(0), stalled=jnp.asarray(False), near=jnp.asarray(False),
+                     m=jnp.asarray(2), root=x1, first=c["best"])
+        return jax.tree.map(lambda a, b: jnp.where(flip, a, b), again, c)
+
+    none = (x0, jnp.asarray(jnp.inf), jnp.zeros((n, n)))
+    false, zero = jnp.asarray(False), jnp.asarray(0)
+    init = dict(x=x0, res=jnp.asarray(jnp.inf), best=none, i=zero, total=zero,
+                bad=failed(warmup), stalled=false, near=false, m=jnp.asarray(1), root=x0,
+                first=none)
+    c = jax.lax.while_loop(searching, body, init)
+    # where the two-revolution search found nothing, the period-1 orbit
+    lost = (c["m"] == 2) & (c["bad"] | ~(c["best"][1] <= o.accept_tol))
+    (x, res, jac), m = jax.tree.map(lambda a, b: jnp.where(lost, a, b), (c["first"], 1),
+                                    (c["best"], c["m"]))
+    bad = c["bad"] & ~lost
     mult = jnp.max(jnp.abs(jnp.linalg.eigvals(jac)))
     result = RESULTS.where(failed(warmup), RESULTS.solver_failed, RESULTS.successful)
     result = RESULTS.where(~failed(result) & (bad | ~(res <= o.accept_tol)), RESULTS.no_orbit,
                            result)
-    return Orbit(x=x, residual=res, multiplier=mult, newton_steps=steps, result=result), jac
+    orb = Orbit(x=x, residual=res, multiplier=mult, newton_steps=c["total"], revolutions=m,
+                result=result)
+    return orb, jac
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
@@ -126,14 +222,14 @@ def orbit(p: Params, drive: Drive, o: Options) -> Orbit:
 
 def _orbit_fwd(p, drive, o):
     orb, jac = find_orbit(p, drive, o)
-    return orb, (p, drive, orb.x, jac)
+    return orb, (p, drive, orb.x, jac, orb.revolutions)
 
 
 def _orbit_bwd(o, res, ct):
     # theta_bar = map_theta^T (I - map_x)^-T x_bar
-    p, drive, x, jac = res
+    p, drive, x, jac, m = res
     lam = jnp.linalg.solve((jnp.eye(x.size) - jac).T, ct.x)
-    _, vjp = jax.vjp(lambda pp, dd: cycle_map(x, pp, dd, o)[0], p, drive)
+    _, vjp = jax.vjp(lambda pp, dd: cycle_map(x, pp, dd, o, revolutions=m)[0], p, drive)
     return vjp(lam)
 
 
@@ -146,7 +242,8 @@ def _orbit_state(p, drive, o: Options):
     orb, jac = find_orbit(p, drive, o)
     status = jnp.stack([orb.residual, orb.multiplier, orb.newton_steps.astype(float),
                         failed(orb.result).astype(float),
-                        (orb.result == RESULTS.no_orbit).astype(float)])
+                        (orb.result == RESULTS.no_orbit).astype(float),
+                        orb.revolutions.astype(float)])
     return orb.x, jac, status
 
 
@@ -156,8 +253,8 @@ def _orbit_state_jvp(o, primals, tangents):
     # the primal through the custom function itself, so that an outer forward-mode
     # transformation (a Jacobian of something already differentiated) sees this rule
     x, jac, status = _orbit_state(p, drive, o)
-    _, dmap = jax.jvp(lambda pp, dd: cycle_map(x, pp, dd, o, forward_mode=True)[0],
-                      (p, drive), tangents)
+    m = status[5].astype(int)
+    _, dmap = jax.jvp(lambda pp, dd: cycle_map(x, pp, dd, o, True, m)[0], (p, drive), tangents)
     dx = jnp.linalg.solve(jnp.eye(x.size) - jac, dmap)
     return (x, jac, status), (dx, jnp.zeros_like(jac), jnp.zeros_like(status))
 
@@ -168,16 +265,17 @@ def orbit_forward(p: Params, drive: Drive, o: Options) -> Orbit:
     result = RESULTS.where(status[3] > 0, RESULTS.solver_failed, RESULTS.successful)
     result = RESULTS.where(status[4] > 0, RESULTS.no_orbit, result)
     return Orbit(x=x, residual=status[0], multiplier=status[1],
-                 newton_steps=status[2].astype(int), result=result)
+                 newton_steps=status[2].astype(int), revolutions=status[5].astype(int),
+                 result=result)
 
 
 def settle(p: Params, drive: Drive, o: Options, forward_mode: bool = False):
     """The settled cycle: ``(orbit, full state at its start, speed ratio [-], result)``.
 
-    The speed ratio is the output's advance over one revolution on the orbit
-    divided by the crank's; reverse-mode differentiable, or forward-mode with
+    The speed ratio is the output's advance over the orbit's period divided by
+    the crank's; reverse-mode differentiable, or forward-mode with
     ``forward_mode``."""
     orb = orbit_forward(p, drive, o) if forward_mode else orbit(p, drive, o)
-    _, advance, result = cycle_map(orb.x, p, drive, o, forward_mode)
+    _, advance, result = cycle_map(orb.x, p, drive, o, forward_mode, orb.revolutions)
     result = RESULTS.where(failed(orb.result), orb.result, result)
-    return orb, to_state(p, drive, orb.x, 0.0), advance / (2 * jnp.pi), result
+    return orb, to_state(p, drive, orb.x, 0.0), advance / (2 * jnp.pi * orb.revolutions), result

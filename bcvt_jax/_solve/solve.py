@@ -40,7 +40,8 @@ class Options(eqx.Module):
         reverse_steps: accepted steps a solve under ``jax.grad`` can record
             (memory ``8 (2 n + 3)`` bytes each, see :mod:`.integrate`).
         warmup_cycles: crank cycles run from rest before the orbit is sought.
-        newton_steps: Newton iterations of the orbit search.
+        newton_steps: iterations of the orbit search with the revolution map's exact
+            Jacobian (and, from three units on, Broyden steps between two of them).
         newton_tol: relative residual of the one-revolution map that stops Newton.
         accept_tol: largest relative residual accepted as an orbit.
     """

@@ -1,6 +1,6 @@
 """Settled speed ratios of the seed grid from long runs of the event-driven reference.
 
-    PYTHONPATH=tests python tests/reference/make_settled_table.py [--units 1,2,4] [--jobs 2]
+    PYTHONPATH=tests python tests/reference/make_settled_table.py [--units 1,2,3,4] [--jobs 2]
 
 Writes ``tests/reference/settled_seed_grid.csv``: for each number of units and each
 seed-grid point (200-600 rpm in 50 rpm steps x 0, 2.5, 5, 7 N m) the mean speed ratio
@@ -12,7 +12,8 @@ points settle slowly (Floquet multipliers 0.95-0.98 at high speed), so they run
 is the transient: the ratio of the last whole revolution within the first 3 s.
 The tests compare the package's settled orbits and transients with this table
 (tests/test_reference_grid.py); rerun the script when the reference or the seed
-parameters change (about 40 minutes on one core for 1, 2 and 4 units).
+parameters change (delete the table first: rows already in it are kept; about 13
+minutes on one core per number of units).
 """
 
 import argparse
@@ -48,6 +49,8 @@ def seed_params() -> dict:
 #: Tolerances tried in turn: the reference's mode selection can chatter at a
 #: near-simultaneous switch of several units at one tolerance and not at another.
 TOLERANCES = ((1e-8, 1e-10), (1e-9, 1e-11), (1e-7, 1e-9))
+#: Columns read back as numbers when the table is extended.
+NUMERIC = ("rpm", "brake_torque", "t_end", "rtol", "seconds")
 
 
 def one(job):
@@ -74,20 +77,28 @@ def one(job):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--units", default="1,2,4")
+    ap.add_argument("--units", default="1,2,3,4")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
     jobs = [(int(u), float(r), t) for u in args.units.split(",") for r in RPM for t in TORQUE]
-    # rows done so far, one JSON line each: an interrupted run resumes where it stopped
+    # rows of the table already written are kept; rows done so far, one JSON line
+    # each: an interrupted run resumes where it stopped
     partial = args.out.with_suffix(".partial")
     done = {}
+    if args.out.exists():
+        with open(args.out, newline="") as f:
+            for row in csv.DictReader(line for line in f if not line.startswith("#")):
+                row = {k: (int(v) if k == "n_units" else float(v) if k in NUMERIC else v)
+                       for k, v in row.items()}
+                done[row["n_units"], row["rpm"], row["brake_torque"]] = row
     if partial.exists():
         for line in partial.read_text().splitlines():
             row = json.loads(line)
             done[row["n_units"], row["rpm"], row["brake_torque"]] = row
     todo = [j for j in jobs if j not in done]
-    print(f"{len(jobs) - len(todo)} of {len(jobs)} points from {partial}", flush=True)
+    print(f"{len(jobs) - len(todo)} of {len(jobs)} points from {args.out} and {partial}",
+          flush=True)
     with ProcessPoolExecutor(args.jobs) as pool, open(partial, "a") as log:
         for k, row in enumerate(pool.map(one, todo), 1):
             done[row["n_units"], row["rpm"], row["brake_torque"]] = row
