@@ -6,7 +6,7 @@ the dense LU (unrolled up to 6 states, LAPACK beyond) in the same run.
 
 Each case runs in a fresh process without the program cache, so its first
 call traces and compiles: reported are that first call less the warm time
-("compile"), the warm time (median of two calls), the peak memory of the
+("compile"), the warm time (median of five calls), the peak memory of the
 process, the mean accepted steps per revolution on the orbit, and the largest
 difference of the ratios from the dense solve's.
 
@@ -41,7 +41,7 @@ p = bcvt.Params(n_units=units)
 run = lambda: np.asarray(bcvt.steady_speed_ratio(p, rpm[pick], torque[pick], throw=False))
 t = time.perf_counter(); ratios = run(); first = time.perf_counter() - t
 warm = []
-for _ in range(2):
+for _ in range(5):
     t = time.perf_counter(); run(); warm.append(time.perf_counter() - t)
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 

@@ -161,3 +161,23 @@ def test_loads_match_the_reference(case):
     assert np.max(np.abs(settled / free - 1)) > 10 * LOADED
     # and the table's output power is the load's: mean of (brake + load) * wo
     assert np.all(np.asarray(s.output_power) > 0)
+
+
+def test_three_units_at_high_speed_from_the_command_line(tmp_path):
+    """``bcvt simulate --units 3 --rpm 400:600:50 --torque 0``, where the orbits are
+    barely stable (multipliers 0.96-0.98): all five rows written, period 1, each
+    settled ratio within 0.05 % of the reference's 80 s runs (two and four units:
+    the grid tests above)."""
+    import csv
+
+    from bcvt_jax._cli import main
+
+    out = tmp_path / "t.csv"
+    assert main(["simulate", "--units", "3", "--rpm", "400:600:50", "--torque", "0",
+                 "--out", str(out)]) == 0
+    rows = list(csv.DictReader(open(out)))
+    assert [float(r["rpm"]) for r in rows] == [400.0, 450.0, 500.0, 550.0, 600.0]
+    for r in rows:
+        ref = REF[3, float(r["rpm"]), 0.0]["speed_ratio"]
+        assert r["period"] == "1" and r["solved"] == "1"
+        assert abs(float(r["speed_ratio"]) / ref - 1) < UNLOADED, (r["rpm"], r["speed_ratio"], ref)

@@ -23,7 +23,7 @@ from .._model.dynamics import Drive, make_drive, split_state, torques, unit_phas
 from .._model.kinematics import fourbar
 from .._model.params import Params
 from .integrate import Config, integrate, integrate_forward
-from .linear import UNROLL_MAX, Arrowhead
+from .linear import Arrowhead
 from .rodas import Rodas4
 
 _TERM = dfx.ODETerm(vector_field)
@@ -105,10 +105,12 @@ def period(drive: Drive):
 
 def solver(p: Params) -> Rodas4:
     """The step method for the model's state: Rodas4 with block elimination over
-    the sprag units (:class:`~bcvt_jax._solve.linear.Arrowhead`) from three units
-    on; up to two, the dense Jacobian and unrolled LU take no more passes and
-    compile smaller programs for the fits' and designs' derivatives."""
-    if 2 * p.n_units + 2 <= UNROLL_MAX:
+    the sprag units (:class:`~bcvt_jax._solve.linear.Arrowhead`) from two units on;
+    for one unit the dense Jacobian and unrolled LU take no more passes and compile
+    smaller programs for the fits' and designs' derivatives. (At two units the
+    dense path took 82 s for the settled seed grid, warm, against 1.2 s: measured
+    with ``benchmarks/bench_units.py``.)"""
+    if p.n_units == 1:
         return Rodas4()
     return Rodas4(linear=Arrowhead(p.n_units))
 

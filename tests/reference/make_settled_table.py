@@ -13,7 +13,9 @@ is the transient: the ratio of the last whole revolution within the first 3 s.
 The tests compare the package's settled orbits and transients with this table
 (tests/test_reference_grid.py); rerun the script when the reference or the seed
 parameters change (delete the table first: rows already in it are kept; about 13
-minutes on one core per number of units).
+minutes on one core per number of units). Three units are in the table unloaded over
+the whole grid and loaded up to 350 rpm: at 400 rpm / 2.5 N m the reference's mode
+selection chatters at every tolerance tried (``--units 3 --torque 0`` made the rest).
 """
 
 import argparse
@@ -78,10 +80,13 @@ def one(job):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--units", default="1,2,3,4")
+    ap.add_argument("--torque", default=",".join(str(t) for t in TORQUE),
+                    help="brake torques [N m] (default: the seed grid's)")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
-    jobs = [(int(u), float(r), t) for u in args.units.split(",") for r in RPM for t in TORQUE]
+    torques = [float(t) for t in args.torque.split(",")]
+    jobs = [(int(u), float(r), t) for u in args.units.split(",") for r in RPM for t in torques]
     # rows of the table already written are kept; rows done so far, one JSON line
     # each: an interrupted run resumes where it stopped
     partial = args.out.with_suffix(".partial")
@@ -105,7 +110,7 @@ def main():
             log.write(json.dumps(row) + "\n")
             log.flush()
             print(f"[{k}/{len(todo)}] {row}", flush=True)
-    rows = [done[j] for j in jobs]
+    rows = [done[j] for j in sorted(done)]
     tmp = args.out.with_suffix(".tmp")
     with open(tmp, "w", newline="") as f:
         f.write("# SETTLED SPEED RATIOS OF THE EVENT-DRIVEN REFERENCE (tests/reference/"
