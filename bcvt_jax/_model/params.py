@@ -67,6 +67,11 @@ class Params(eqx.Module):
             built [Pa, m, m, m], for bending stress.
         sprag_mass, sprag_com_offset: mass [kg] and centre-of-mass offset [m]
             of a sprag unit from its axis, for bearing loads.
+        backstop_stiffness, backstop_gap, backstop_width: the beam's backstop,
+            on the driving side (positive deflection): a smooth one-sided contact
+            adding ``backstop_stiffness * w * softplus((d - backstop_gap) / w)``
+            [N m/rad, rad, rad] to the spring torque, ``w = backstop_width``;
+            0 stiffness (the default) is no backstop.
         spring_deflection, spring_torque: optional tabulated torque-deflection
             curve of the spring [rad, N m] (both or neither); replaces the
             linear ``k_spring`` where a model supports it.
@@ -104,6 +109,9 @@ class Params(eqx.Module):
     beam_length: jnp.ndarray = _p(0.1418)
     sprag_mass: jnp.ndarray = _p(0.0)
     sprag_com_offset: jnp.ndarray = _p(0.0)
+    backstop_stiffness: jnp.ndarray = _p(0.0)
+    backstop_gap: jnp.ndarray = _p(0.1)
+    backstop_width: jnp.ndarray = _p(0.005)
     spring_deflection: jnp.ndarray | None = eqx.field(default=None, converter=_curve)
     spring_torque: jnp.ndarray | None = eqx.field(default=None, converter=_curve)
     n_units: int = eqx.field(default=1, static=True)
@@ -150,15 +158,16 @@ UNITS = {
     "load_fan": "N m s^2/rad^2", "J_load": "kg m^2", "bearing_tau0": "N m",
     "bearing_tau_sat": "N m",
     "bearing_w_sat": "rad/s", "joint_friction": "-", "beam_E": "Pa", "sprag_mass": "kg",
+    "backstop_stiffness": "N m/rad", "backstop_gap": "rad", "backstop_width": "rad",
     "spring_deflection": "rad", "spring_torque": "N m", "n_units": "-",
 }
 
 _POSITIVE = {"r1", "r2", "r3", "r4", "J_sprag", "J_out", "k_spring", "kappa_sprag",
              "kappa_ground", "sprag_eps", "w_reg", "bearing_w_sat", "beam_E", "beam_width",
-             "beam_thickness", "beam_length"}
+             "beam_thickness", "beam_length", "backstop_gap", "backstop_width"}
 _NONNEGATIVE = {"c_spring", "brake_torque", "load_viscous", "load_fan", "J_load",
                 "bearing_tau0", "bearing_tau_sat", "joint_friction", "joint_radius",
-                "sprag_mass", "sprag_com_offset"}
+                "sprag_mass", "sprag_com_offset", "backstop_stiffness"}
 
 # Tables a parameter file may hold besides [params]; their contents belong to
 # the modules that use them (rig calibration, fit results, design settings).

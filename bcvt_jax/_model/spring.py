@@ -1,13 +1,18 @@
-"""The beam spring: torque-deflection law (linear or tabulated) and bending stress.
+"""The beam spring: torque-deflection law (linear or tabulated, and its backstop)
+and bending stress.
 
 A tabulated curve (``spring_deflection`` [rad], ``spring_torque`` [N m] in
 :class:`~bcvt_jax.Params`) is interpolated linearly and extended beyond its
 last point along its last segment; without one the spring is linear,
-``k_spring``. Deflection is the rigid rocker angle minus the housing angle.
+``k_spring``. Either is odd in deflection. The backstop adds a smooth
+one-sided contact on the driving side (docs/model.md section 1). Deflection is
+the rigid rocker angle minus the housing angle, positive when the spring
+drives the housing forward.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from .params import Params
@@ -19,23 +24,50 @@ def _interp_extrapolate(x, xp, fp):
     return jnp.where(x > xp[-1], fp[-1] + slope * (x - xp[-1]), jnp.interp(x, xp, fp))
 
 
+def backstop_torque(p: Params, deflection):
+    """Torque of the backstop's contact [N m] at ``deflection`` [rad]:
+    ``backstop_stiffness * w * softplus((deflection - backstop_gap) / w)`` with
+    ``w = backstop_width``, which is ``backstop_stiffness`` times the overlap
+    well past the gap and smooth across it (zero where there is no backstop)."""
+    w = p.backstop_width
+    return p.backstop_stiffness * w * jax.nn.softplus((deflection - p.backstop_gap) / w)
+
+
+def _beam_torque(p: Params, deflection):
+    if p.spring_deflection is None:
+        return p.k_spring * deflection
+    mag = _interp_extrapolate(jnp.abs(deflection), p.spring_deflection, p.spring_torque)
+    return jnp.sign(deflection) * mag
+
+
 def spring_torque(p: Params, deflection, rate=0.0):
     """Torque of the beam spring on the housing [N m] at ``deflection`` [rad]
-    (odd in deflection) and deflection ``rate`` [rad/s]: linear ``k_spring`` or
-    the tabulated curve, plus viscous damping ``c_spring * rate``."""
-    if p.spring_deflection is None:
-        elastic = p.k_spring * deflection
-    else:
-        mag = _interp_extrapolate(jnp.abs(deflection), p.spring_deflection, p.spring_torque)
-        elastic = jnp.sign(deflection) * mag
-    return elastic + p.c_spring * rate
+    and deflection ``rate`` [rad/s]: linear ``k_spring`` or the tabulated curve
+    (odd in deflection), the backstop's contact, and viscous damping
+    ``c_spring * rate``."""
+    return _beam_torque(p, deflection) + backstop_torque(p, deflection) + p.c_spring * rate
+
+
+#: Newton iterations of :func:`spring_deflection` with a backstop.
+_INVERSE_STEPS = 30
 
 
 def spring_deflection(p: Params, torque):
-    """Deflection [rad] at which the spring carries ``torque`` [N m] >= 0."""
+    """Deflection [rad] at which the spring carries ``torque`` [N m] >= 0.
+
+    Without the backstop, the beam's law inverted; with it, Newton's method from
+    there: the torque is convex and rising past the gap, so the iterates approach
+    the root from above and do not overshoot."""
     if p.spring_deflection is None:
-        return torque / p.k_spring
-    return _interp_extrapolate(torque, p.spring_torque, p.spring_deflection)
+        d = torque / p.k_spring
+    else:
+        d = _interp_extrapolate(torque, p.spring_torque, p.spring_deflection)
+
+    def newton(_, d):
+        f, slope = jax.jvp(lambda x: spring_torque(p, x), (d,), (jnp.ones_like(d),))
+        return d - (f - torque) / slope
+
+    return jax.lax.fori_loop(0, _INVERSE_STEPS, newton, d)
 
 
 def beam_stress(p: Params, torque):

@@ -122,6 +122,10 @@ class _Model:
             np.asarray(curve, float), np.asarray(params["spring_torque"], float))
         if self.curve is not None and (self.curve[0][0] != 0.0 or self.curve[1][0] != 0.0):
             raise ValueError("the reference's spring table must start at (0, 0)")
+        # the backstop: K w log(1 + exp((d - gap) / w)) on the driving side
+        self.bs_k = float(params.get("backstop_stiffness", 0.0))
+        self.bs_gap = float(params.get("backstop_gap", 0.1))
+        self.bs_w = float(params.get("backstop_width", 0.005))
         self.ripple = float(ripple)
         self.tau0, self.tau_sat, self.w_sat = (
             f["bearing_tau0"], f["bearing_tau_sat"], f["bearing_w_sat"])
@@ -157,7 +161,15 @@ class _Model:
 
     def elastic(self, d):
         """Spring torque [N m] at deflection ``d`` [rad]: ``k d``, or the table (odd in
-        ``d``, linear between its points and past the last one)."""
+        ``d``, linear between its points and past the last one), plus the backstop."""
+        return self._beam(d) + self._backstop(d)
+
+    def _backstop(self, d):
+        if self.bs_k == 0.0:
+            return 0.0 * d
+        return self.bs_k * self.bs_w * np.logaddexp(0.0, (d - self.bs_gap) / self.bs_w)
+
+    def _beam(self, d):
         if self.curve is None:
             return self.k * d
         xs, ts = self.curve
@@ -167,8 +179,19 @@ class _Model:
         return np.sign(d) * mag
 
     def elastic_energy(self, d) -> float:
-        """Energy stored in the springs [J] at deflections ``d``: the curve's integral,
-        exact for the piecewise-linear table."""
+        """Energy stored in the springs [J] at deflections ``d``: the beam's curve's
+        integral, exact for the piecewise-linear table, and the backstop's (by
+        quadrature from far below the gap, where its torque vanishes)."""
+        stored = self._beam_energy(d)
+        if self.bs_k != 0.0:
+            from scipy.integrate import quad
+
+            lo = self.bs_gap - 40 * self.bs_w
+            stored += sum(quad(self._backstop, lo, x, epsabs=1e-14, epsrel=1e-12,
+                               limit=200)[0] for x in np.atleast_1d(d))
+        return stored
+
+    def _beam_energy(self, d) -> float:
         if self.curve is None:
             return float(0.5 * self.k * np.sum(d**2))
         xs, ts = self.curve
@@ -176,7 +199,7 @@ class _Model:
         total = 0.0
         for a in np.abs(np.atleast_1d(d)):
             j = min(int(np.searchsorted(xs, a, side="right")) - 1, len(xs) - 1)
-            t_a = float(self.elastic(a))
+            t_a = float(self._beam(a))
             total += knots[j] + 0.5 * (ts[j] + t_a) * (a - xs[j])
         return total
 
