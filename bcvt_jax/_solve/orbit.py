@@ -1,11 +1,12 @@
-"""The periodic steady state: the one-revolution map, Newton shooting, and its derivatives.
+"""The periodic steady state: the revolution map, shooting, and its derivatives.
 
 The settled response at an operating point is a periodic orbit of the
 one-revolution map of the reduced state ``x = (th4k - ths, ws, wo)``
-(crank-cycle-aligned, :func:`~bcvt_jax._model.dynamics.to_state`). It is
-found by Newton shooting from a short run up from rest; the eigenvalues of
-the map's Jacobian at the orbit (Floquet multipliers) say whether it is
-stable (largest modulus below 1) (docs/model.md section 2).
+(crank-cycle-aligned, :func:`~bcvt_jax._model.dynamics.to_state`), or, past a
+period doubling, of the two-revolution map. It is found by shooting from a
+short run up from rest (Newton's method, with Broyden steps from three units
+on); the eigenvalues of the map's Jacobian at the orbit (Floquet multipliers)
+say whether it is stable (largest modulus below 1) (docs/model.md section 2).
 
 Anything computed from the orbit is differentiated by the implicit function
 theorem, never through Newton's iterations::
