@@ -67,7 +67,10 @@ def spring_deflection(p: Params, torque):
         f, slope = jax.jvp(lambda x: spring_torque(p, x), (d,), (jnp.ones_like(d),))
         return d - (f - torque) / slope
 
-    return jax.lax.fori_loop(0, _INVERSE_STEPS, newton, d)
+    # without a backstop the beam's inverse as it is (its derivatives exact, not
+    # those of 30 iterations that change nothing but the last bit)
+    return jnp.where(p.backstop_stiffness > 0,
+                     jax.lax.fori_loop(0, _INVERSE_STEPS, newton, d), d)
 
 
 def beam_stress(p: Params, torque):
