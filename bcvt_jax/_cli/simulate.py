@@ -47,6 +47,8 @@ COLUMNS = [
     ("solved", "1 if the point was solved; 0 if the solver failed there (its other "
                "columns nan) [-]"),
 ]
+#: Each column's index in the table.
+COL = {c: k for k, (c, _) in enumerate(COLUMNS)}
 
 
 def _point(text: str):
@@ -127,14 +129,13 @@ def run(args: argparse.Namespace) -> int | None:
     if args.out:
         write_csv(args.out, header, rows)
     print_table(header[:7], rows[:, :7])
-    col = {c: k for k, (c, _) in enumerate(COLUMNS)}
-    unsettled = (rows[:, col["settled"]] == 0) & ~bad
+    unsettled = (rows[:, COL["settled"]] == 0) & ~bad
     if unsettled.any():
         print(f"note: {int(unsettled.sum())} point(s) have no stable periodic orbit of one or "
               "two revolutions (settled = 0, period = 0; their columns are the unstable "
               "period-1 orbit's): the response there is not periodic, or the orbit search "
               "ran out of iterations")
-    doubled = rows[:, col["period"]] == 2
+    doubled = rows[:, COL["period"]] == 2
     if doubled.any():
         print(f"note: {int(doubled.sum())} point(s) settle on a period-2 orbit (period = 2): "
               "their speed ratio is the mean over two crank revolutions")
@@ -170,9 +171,8 @@ def _resonance_note(p, rpm) -> None:
 def _plot(rows, path: Path, p, window: bool) -> None:
     from .. import simulate_figure
 
-    col = {c: k for k, (c, _) in enumerate(COLUMNS)}
-    fig = simulate_figure(rows[:, 0], rows[:, 1], rows[:, 2], settled=rows[:, col["settled"]],
-                          window_speed_ratio=rows[:, col["window_speed_ratio"]] if window
+    fig = simulate_figure(rows[:, 0], rows[:, 1], rows[:, 2], settled=rows[:, COL["settled"]],
+                          window_speed_ratio=rows[:, COL["window_speed_ratio"]] if window
                           else None, params=p)
     save_figure(fig, path)
     print(f"figure: {path}")
