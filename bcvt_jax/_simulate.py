@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import RESULTS, ParameterError, SolverError, failed, messages
-from ._model.dynamics import rest_state, to_state
+from ._model.dynamics import base_stops, rest_state, to_state
 from ._model.kinematics import coupler_angle, rocker_extremes
 from ._model.params import Params
 from ._programs import Program, padded_chunks
@@ -260,6 +260,11 @@ class Simulation(eqx.Module):
         bearing_load_o2, bearing_load_o4, casing_force: peak radial loads on the
             crank bearing O2, the output-axis bearing O4 and their vector sum
             (sprag mass eccentricity included if given) [N].
+        base_margin: the housings' least distance to the base's travel stops over
+            the cycle [rad] (negative: pressed past a stop); given with no base
+            too, where the stops would be (``base_clearance``).
+        base_torque_max: peak torque of the stops on a housing [N m] (0: no base).
+        base_contact_fraction: fraction of the cycle a housing is past a stop [-].
         result: :class:`~bcvt_jax.RESULTS` of each point (with ``throw=False``
             a failed point keeps its place, its outputs NaN or meaningless).
     """
@@ -288,6 +293,9 @@ class Simulation(eqx.Module):
     bearing_load_o2: jnp.ndarray | None = None
     bearing_load_o4: jnp.ndarray | None = None
     casing_force: jnp.ndarray | None = None
+    base_margin: jnp.ndarray | None = None
+    base_torque_max: jnp.ndarray | None = None
+    base_contact_fraction: jnp.ndarray | None = None
     result: RESULTS | None = None
 
 
@@ -321,7 +329,7 @@ def bearing_loads(p: Params, tr: Trace):
     th3 = coupler_angle(p, tr.th2, tr.th4k)
     u3 = jnp.stack([jnp.cos(th3), jnp.sin(th3)], axis=-1)  # (N, n, 2)
     f = tr.link_force[..., None] * u3  # coupler force on each clevis
-    dws = (tr.spring_torque - tr.clutch_torque) / p.J_sprag
+    dws = (tr.spring_torque - tr.clutch_torque + tr.base_torque) / p.J_sprag
     er = jnp.stack([jnp.cos(tr.ths), jnp.sin(tr.ths)], axis=-1)
     et = jnp.stack([-jnp.sin(tr.ths), jnp.cos(tr.ths)], axis=-1)
     m_a = p.sprag_mass * p.sprag_com_offset * (
@@ -355,6 +363,8 @@ def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
     w2 = drive.crank(cyc.t[:-1])[1]
     power_in = jnp.mean(total_in * w2)
     power_out = jnp.mean(cyc.brake_torque[:-1] * cyc.wo[:-1])
+    lo, hi = base_stops(p)
+    gap = jnp.min(jnp.minimum(cyc.ths[:-1] - lo, hi - cyc.ths[:-1]), axis=-1)
     out.update(
         speed_ratio=cyc.tho[-1] / (2 * jnp.pi * m),
         settled=orb.period > 0,
@@ -371,6 +381,8 @@ def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
         efficiency=jnp.where(power_in > 0, power_out / jnp.where(power_in > 0, power_in, 1.0),
                              jnp.nan),
         bearing_load_o2=jnp.max(o2), bearing_load_o4=jnp.max(o4), casing_force=jnp.max(casing),
+        base_margin=jnp.min(gap), base_torque_max=jnp.max(jnp.abs(cyc.base_torque)),
+        base_contact_fraction=jnp.mean((gap < 0).astype(float)),
     )
     for r in (orb.result, result_c):
         result = RESULTS.where(failed(result), result, r)

@@ -1,13 +1,13 @@
 """The beam's backstop: its contact law, the spring's inverse with it, and the
-settled ratio's gradient through it (the dynamic model against the event-driven
-reference with the backstop: tests/test_reference_grid.py)."""
+settled ratio's gradient through it is in tests/test_base.py, with the base's (the
+dynamic model against the event-driven reference with the backstop:
+tests/test_reference_grid.py)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from reference.differences import derivative_and_differences
 
-from bcvt_jax import Params, pseudostatic_speed_ratio, steady_speed_ratio
+from bcvt_jax import Params, pseudostatic_speed_ratio
 from bcvt_jax._model.spring import spring_deflection, spring_torque
 
 BACKSTOP = dict(backstop_stiffness=150.0, backstop_gap=0.1, backstop_width=0.005)
@@ -39,24 +39,3 @@ def test_inverse_with_the_backstop():
     stiff = np.asarray(pseudostatic_speed_ratio(Params(**BACKSTOP), 7.0))
     soft = np.asarray(pseudostatic_speed_ratio(Params(), 7.0))
     assert stiff > soft
-
-
-def test_settled_ratio_gradient_through_the_backstop():
-    """d(settled ratio) / d(backstop_stiffness, backstop_gap) at 450 rpm / 5 N m,
-    where the spring sits on its backstop while it drives, against Richardson
-    central differences at tight tolerances: measured 2.9e-6 and 5.1e-7 relative,
-    tested at 1e-4 as for the other parameters."""
-    names = list(BACKSTOP)[:2]
-    kw = dict(rtol=1e-9, atol=1e-8, newton_tol=1e-13)
-
-    def f(v):
-        return steady_speed_ratio(Params(**BACKSTOP).replace(**dict(zip(names, v))), 450.0,
-                                  5.0, **kw)
-
-    v0 = jnp.array([BACKSTOP[n] for n in names])
-    g, fd = derivative_and_differences(jax.grad(f), f, v0, 5e-3 * np.asarray(v0))
-    print("gradient", np.asarray(g), "differences", fd, "relative", np.asarray(g) / fd - 1)
-    # the backstop matters at this point: 1 % of either moves the ratio by over 5e-5
-    # (measured 1.4e-4 and 1.7e-4 on a ratio of 0.063)
-    assert np.all(np.abs(fd * np.asarray(v0)) > 5e-3)
-    np.testing.assert_allclose(g, fd, rtol=1e-4)

@@ -44,6 +44,10 @@ COLUMNS = [
     ("bearing_load_o2", "peak crank-bearing load [N]"),
     ("bearing_load_o4", "peak output-axis bearing load [N]"),
     ("casing_force", "peak casing force [N]"),
+    ("base_margin", "least distance of a housing to the base's travel stops [rad] (negative: "
+                    "past a stop)"),
+    ("base_torque_max", "peak torque of the base on a housing [N m] (0: no base)"),
+    ("base_contact_fraction", "fraction of the cycle a housing is past a stop [-]"),
     ("solved", "1 if the point was solved; 0 if the solver failed there (its other "
                "columns nan) [-]"),
 ]
@@ -139,6 +143,10 @@ def run(args: argparse.Namespace) -> int | None:
     if doubled.any():
         print(f"note: {int(doubled.sum())} point(s) settle on a period-2 orbit (period = 2): "
               "their speed ratio is the mean over two crank revolutions")
+    hits = rows[:, COL["base_contact_fraction"]] > 0
+    if hits.any():
+        print(f"note: {int(hits.sum())} point(s) hit the base (base_contact_fraction > 0): "
+              + ", ".join(f"{r:g} rpm {t:g} N m" for r, t in rows[hits, :2]))
     _resonance_note(p, rpm)
     if args.plot is not None:
         _plot(rows, plot_path(args), p, window=args.plot_window)

@@ -33,10 +33,11 @@ event-driven ideal-clutch reference (tests/test_simulate.py):
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .kinematics import rocker_motion
+from .kinematics import rocker_extremes, rocker_motion
 from .params import Params
 from .spring import spring_torque
 
@@ -107,6 +108,24 @@ def output_load(p: Params, wo):
             + p.load_fan * wo * jnp.abs(wo))
 
 
+def base_stops(p: Params):
+    """Housing angles [rad] of the base's lower and upper travel stops:
+    ``base_clearance`` beyond the rigid rocker's extremes."""
+    ex = rocker_extremes(p)
+    return ex.th4_min - p.base_clearance, ex.th4_max + p.base_clearance
+
+
+def base_torque(p: Params, ths):
+    """Torque of the base's travel stops on each housing [N m] at housing angle
+    ``ths`` [rad]: ``K w softplus((lo - ths) / w) - K w softplus((ths - hi) / w)``
+    (``K = base_stiffness``, ``w = base_width``, stops :func:`base_stops`), ``K``
+    times the overlap well past a stop, smooth across it, zero with no base."""
+    lo, hi = base_stops(p)
+    w = p.base_width
+    return p.base_stiffness * w * (jax.nn.softplus((lo - ths) / w)
+                                   - jax.nn.softplus((ths - hi) / w))
+
+
 class Torques(eqx.Module):
     """Torques at one instant [N m]; per-unit fields have shape (n,).
 
@@ -117,6 +136,7 @@ class Torques(eqx.Module):
         brake: the load on the output (:func:`output_load`: the brake, a viscous
             and a fan load; resisting).
         bearing: bearing drag on the output (resisting).
+        base: torque of the base's travel stops on each housing.
     """
 
     spring: jnp.ndarray
@@ -124,6 +144,7 @@ class Torques(eqx.Module):
     ground: jnp.ndarray
     brake: jnp.ndarray
     bearing: jnp.ndarray
+    base: jnp.ndarray
 
 
 def split_state(p: Params, y):
@@ -142,6 +163,7 @@ def torques(p: Params, drive: Drive, t, y) -> Torques:
         ground=p.kappa_ground * ramp(-wo, p.sprag_eps),
         brake=output_load(p, wo),
         bearing=bearing_drag(p, wo),
+        base=base_torque(p, ths),
     )
 
 
@@ -150,7 +172,7 @@ def vector_field(t, y, args):
     p, drive = args
     _, ws, _, wo = split_state(p, y)
     tq = torques(p, drive, t, y)
-    dws = (tq.spring - tq.clutch) / p.J_sprag
+    dws = (tq.spring - tq.clutch + tq.base) / p.J_sprag
     dwo = (jnp.sum(tq.clutch) - tq.brake - tq.bearing + tq.ground) / (p.J_out + p.J_load)
     return jnp.concatenate([ws, dws, wo[None], dwo[None]])
 

@@ -72,6 +72,12 @@ class Params(eqx.Module):
             adding ``backstop_stiffness * w * softplus((d - backstop_gap) / w)``
             [N m/rad, rad, rad] to the spring torque, ``w = backstop_width``;
             0 stiffness (the default) is no backstop.
+        base_stiffness, base_clearance, base_width: the transmission base, the
+            housing's travel stops ``base_clearance`` beyond the rigid rocker's
+            extremes on both sides: a smooth one-sided contact of stiffness
+            ``base_stiffness`` and width ``base_width`` [N m/rad, rad, rad]
+            (:func:`~bcvt_jax._model.dynamics.base_torque`); 0 stiffness (the
+            default) is no base, the housing swings freely.
         spring_deflection, spring_torque: optional tabulated torque-deflection
             curve of the spring [rad, N m] (both or neither); replaces the
             linear ``k_spring`` where a model supports it.
@@ -112,6 +118,9 @@ class Params(eqx.Module):
     backstop_stiffness: jnp.ndarray = _p(0.0)
     backstop_gap: jnp.ndarray = _p(0.1)
     backstop_width: jnp.ndarray = _p(0.005)
+    base_stiffness: jnp.ndarray = _p(0.0)
+    base_clearance: jnp.ndarray = _p(0.3)
+    base_width: jnp.ndarray = _p(0.005)
     spring_deflection: jnp.ndarray | None = eqx.field(default=None, converter=_curve)
     spring_torque: jnp.ndarray | None = eqx.field(default=None, converter=_curve)
     n_units: int = eqx.field(default=1, static=True)
@@ -159,15 +168,17 @@ UNITS = {
     "bearing_tau_sat": "N m",
     "bearing_w_sat": "rad/s", "joint_friction": "-", "beam_E": "Pa", "sprag_mass": "kg",
     "backstop_stiffness": "N m/rad", "backstop_gap": "rad", "backstop_width": "rad",
+    "base_stiffness": "N m/rad", "base_clearance": "rad", "base_width": "rad",
     "spring_deflection": "rad", "spring_torque": "N m", "n_units": "-",
 }
 
 _POSITIVE = {"r1", "r2", "r3", "r4", "J_sprag", "J_out", "k_spring", "kappa_sprag",
              "kappa_ground", "sprag_eps", "w_reg", "bearing_w_sat", "beam_E", "beam_width",
-             "beam_thickness", "beam_length", "backstop_gap", "backstop_width"}
+             "beam_thickness", "beam_length", "backstop_gap", "backstop_width",
+             "base_clearance", "base_width"}
 _NONNEGATIVE = {"c_spring", "brake_torque", "load_viscous", "load_fan", "J_load",
                 "bearing_tau0", "bearing_tau_sat", "joint_friction", "joint_radius",
-                "sprag_mass", "sprag_com_offset", "backstop_stiffness"}
+                "sprag_mass", "sprag_com_offset", "backstop_stiffness", "base_stiffness"}
 
 # Tables a parameter file may hold besides [params]; their contents belong to
 # the modules that use them (rig calibration, fit results, design settings).

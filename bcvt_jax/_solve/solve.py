@@ -141,6 +141,7 @@ class Trace(eqx.Module):
         ground_torque, brake_torque, bearing_torque: on the output [N m].
         link_force: coupler force F3 [N], positive pushing the clevis.
         input_torque: crank torque of each throw, F3 r2 sin(th3 - th2) [N m].
+        base_torque: torque of the base's travel stops on each housing [N m].
     """
 
     t: jnp.ndarray
@@ -157,6 +158,7 @@ class Trace(eqx.Module):
     bearing_torque: jnp.ndarray
     link_force: jnp.ndarray
     input_torque: jnp.ndarray
+    base_torque: jnp.ndarray
 
 
 def _trace_at(p: Params, drive: Drive, t, y) -> Trace:
@@ -168,7 +170,7 @@ def _trace_at(p: Params, drive: Drive, t, y) -> Trace:
         t=t, th2=fb.th2, ths=ths, ws=ws, th4k=fb.th4, tho=tho, wo=wo,
         spring_torque=tq.spring, clutch_torque=tq.clutch, ground_torque=tq.ground,
         brake_torque=tq.brake, bearing_torque=tq.bearing, link_force=f3,
-        input_torque=f3 * p.r2 * jnp.sin(fb.th3 - fb.th2),
+        input_torque=f3 * p.r2 * jnp.sin(fb.th3 - fb.th2), base_torque=tq.base,
     )
 
 

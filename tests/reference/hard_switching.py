@@ -32,7 +32,11 @@ first mode switch, found as a terminal event and restarted exactly there; after
 each switch the next mode is chosen as the one whose clutch torques and relative
 accelerations are consistent (enumerated: at most 2**n_units * 2 candidates), so
 zero-length modes (an output stuck while a locked spring winds up, a release at
-the instant of a stop) are handled without chattering. The velocities are
+the instant of a stop) are handled without chattering. The transmission base's travel stops
+(``base_stiffness`` > 0) push on a housing past ``base_clearance`` beyond the rigid
+rocker's extremes (found here by maximising the clevis angle over the crank's turn)
+with ``K w log(1 + exp(overlap / w))``, added to its spring torque (smooth, so no
+event). The velocities are
 continuous through every switch (engagement at equal speeds, no impacts), so no
 energy is lost in the clutches: the energy balance of :meth:`HardResult.energy`
 closes to the integration tolerance.
@@ -126,6 +130,9 @@ class _Model:
         self.bs_k = float(params.get("backstop_stiffness", 0.0))
         self.bs_gap = float(params.get("backstop_gap", 0.1))
         self.bs_w = float(params.get("backstop_width", 0.005))
+        # the base's travel stops: K w log(1 + exp(overlap / w)) on the housing
+        self.base_k = float(params.get("base_stiffness", 0.0))
+        self.base_w = float(params.get("base_width", 0.005))
         self.ripple = float(ripple)
         self.tau0, self.tau_sat, self.w_sat = (
             f["bearing_tau0"], f["bearing_tau_sat"], f["bearing_w_sat"])
@@ -134,6 +141,44 @@ class _Model:
         self.w2 = float(rpm) * 2.0 * math.pi / 60.0
         self.phase = 2.0 * math.pi * np.arange(self.n) / self.n
         self.capacity = self.brake + self.tau0  # static holding torque of the output
+        if self.base_k != 0.0:
+            clearance = float(params.get("base_clearance", 0.3))
+            lo, hi = self._rocker_range()
+            self.base_lo, self.base_hi = lo - clearance, hi + clearance
+
+    def _rocker_range(self):
+        """Least and greatest rigid rocker angle [rad] over a crank turn."""
+        from scipy.optimize import minimize_scalar
+
+        def th4(a, sign):
+            return sign * float(self._clevis_at(np.asarray([a]), 1.0)[0][0])
+
+        grid = np.linspace(0.0, 2 * math.pi, 721)
+        values = self._clevis_at(grid, 1.0)[0]
+        out = []
+        for sign, k in ((1.0, int(np.argmin(values))), (-1.0, int(np.argmax(values)))):
+            r = minimize_scalar(th4, bounds=(grid[max(k - 1, 0)], grid[min(k + 1, 720)]),
+                                args=(sign,), method="bounded", options={"xatol": 1e-12})
+            out.append(sign * r.fun)
+        return out[0], out[1]
+
+    def base(self, ths):
+        """Torque of the base's travel stops on each housing [N m] at angles ``ths``."""
+        if self.base_k == 0.0:
+            return 0.0 * ths
+        w = self.base_w
+        return self.base_k * w * (np.logaddexp(0.0, (self.base_lo - ths) / w)
+                                  - np.logaddexp(0.0, (ths - self.base_hi) / w))
+
+    def base_energy(self, ths) -> float:
+        """Energy stored in the base's contacts [J] (by quadrature from inside the stops)."""
+        if self.base_k == 0.0:
+            return 0.0
+        from scipy.integrate import quad
+
+        mid = 0.5 * (self.base_lo + self.base_hi)
+        return sum(-quad(lambda a: float(self.base(np.asarray(a))), mid, x, epsabs=1e-14,
+                         epsrel=1e-12, limit=200)[0] for x in np.atleast_1d(ths))
 
     # --- kinematics (circle intersection, velocity by projection on the coupler) ---
     def crank(self, t):
@@ -144,7 +189,10 @@ class _Model:
     def clevis(self, t: float):
         """Rigid rocker angle th4k [rad] and speed w4k [rad/s] of every unit."""
         th2_0, w2 = self.crank(t)
-        th2 = th2_0 + self.phase
+        return self._clevis_at(th2_0 + self.phase, w2)
+
+    def _clevis_at(self, th2, w2):
+        """Rocker angle [rad] and speed [rad/s] at crank angles ``th2``, speed ``w2``."""
         ax, ay = self.r2 * np.cos(th2), self.r2 * np.sin(th2)
         dx, dy = self.r1 - ax, -ay
         d = np.sqrt(dx * dx + dy * dy)
@@ -213,10 +261,12 @@ class _Model:
 
     # --- mode equations ---
     def forces(self, t, y, mode: Mode):
-        """Spring torques, clevis state, output acceleration and clutch torques."""
+        """Torques on the housings (spring and base), clevis state, output
+        acceleration, clutch torques and the spring torques alone."""
         n = self.n
         th4, w4 = self.clevis(t)
-        T = self.elastic(th4 - y[:n]) + self.c * (w4 - y[n:2 * n])
+        spring = self.elastic(th4 - y[:n]) + self.c * (w4 - y[n:2 * n])
+        T = spring + self.base(y[:n])
         L = np.asarray(mode.locked)
         if mode.stuck:
             a = 0.0
@@ -224,28 +274,28 @@ class _Model:
             a = (T[L].sum() - self.load(y[2 * n + 1]) - self.tau(y[2 * n + 1])) / (
                 self.J_o + L.sum() * self.J_s)
         Tc = np.where(L, T - self.J_s * a, 0.0)
-        return T, th4, w4, a, Tc
+        return T, th4, w4, a, Tc, spring
 
     def rhs(self, t, y, mode: Mode):
         n = self.n
-        T, _, w4, a, _ = self.forces(t, y, mode)
+        T, _, w4, a, _, spring = self.forces(t, y, mode)
         ws, wo = y[n:2 * n], y[2 * n + 1]
         dy = np.empty_like(y)
         dy[:n] = ws
         dy[n:2 * n] = np.where(np.asarray(mode.locked), a, T / self.J_s)
         dy[2 * n] = wo
         dy[2 * n + 1] = a
-        dy[2 * n + 2] = np.dot(T, w4)
+        dy[2 * n + 2] = np.dot(spring, w4)
         dy[2 * n + 3] = self.load(wo) * wo
         dy[2 * n + 4] = self.tau(wo) * wo
         dy[2 * n + 5] = self.c * np.dot(w4 - ws, w4 - ws)
         return dy
 
     def stored(self, t, y) -> float:
-        """Spring potential plus kinetic energy [J]."""
+        """Spring and base potential plus kinetic energy [J]."""
         n = self.n
         th4, _ = self.clevis(t)
-        return float(self.elastic_energy(th4 - y[:n])
+        return float(self.elastic_energy(th4 - y[:n]) + self.base_energy(y[:n])
                      + 0.5 * self.J_s * np.sum(y[n:2 * n] ** 2)
                      + 0.5 * self.J_o * y[2 * n + 1] ** 2)
 
@@ -280,7 +330,7 @@ class _Model:
 
     def consistent(self, t, y, mode: Mode, candidates) -> bool:
         """Clutch torques >= 0, free candidates not overtaking, output law obeyed."""
-        T, _, _, a, Tc = self.forces(t, y, mode)
+        T, _, _, a, Tc, _ = self.forces(t, y, mode)
         for i in candidates:
             if mode.locked[i] and Tc[i] < -_TOL_TORQUE:
                 return False
