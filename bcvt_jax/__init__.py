@@ -22,6 +22,10 @@ _jax.config.update("jax_enable_x64", True)
 from ._compare import CompareWarning as CompareWarning  # noqa: E402
 from ._compare import Comparison as Comparison  # noqa: E402
 from ._compare import compare as compare  # noqa: E402
+from ._continuation import Bifurcation as Bifurcation  # noqa: E402
+from ._continuation import Branch as Branch  # noqa: E402
+from ._continuation import Continuation as Continuation  # noqa: E402
+from ._continuation import continue_orbits as continue_orbits  # noqa: E402
 from ._errors import RESULTS as RESULTS  # noqa: E402
 from ._errors import BcvtError as BcvtError  # noqa: E402
 from ._errors import BcvtWarning as BcvtWarning  # noqa: E402
@@ -116,6 +120,7 @@ from ._sweep import sweep as sweep  # noqa: E402
 
 _PLOTS = (
     "compare_figure",
+    "continuation_figure",
     "design_figure",
     "draw_linkage",
     "fit_figure",

@@ -369,7 +369,7 @@ def _axis_label(name: str) -> str:
 
 
 def simulate_figure(rpm, brake_torque, speed_ratio, *, settled=None, window_speed_ratio=None,
-                    params: Params | None = None):
+                    params: Params | None = None, base_hit=None, period=None):
     """Settled speed ratio against input speed, one line per brake torque.
 
     ``settled`` (0/1 per point) crosses the points with no stable periodic orbit
@@ -378,7 +378,9 @@ def simulate_figure(rpm, brake_torque, speed_ratio, *, settled=None, window_spee
     adds the ratio over the last cycle of the run from rest (dashed: what a short
     test shows before the spring settles); ``params`` marks the crank speeds where
     a harmonic of the crank frequency meets the free housing's resonance
-    (:func:`housing_resonances`), which is where the unloaded ratio jumps."""
+    (:func:`housing_resonances`), which is where the unloaded ratio jumps;
+    ``base_hit`` (0/1 per point) rings the points where a housing hits the base;
+    ``period`` (per point) boxes those that settle on a period-2 orbit."""
     rpm, brake_torque, speed_ratio = map(np.asarray, (rpm, brake_torque, speed_ratio))
     fig, ax = plt.subplots(figsize=(7, 4.6))
     for j, tb in enumerate(np.unique(brake_torque)):
@@ -392,6 +394,17 @@ def simulate_figure(rpm, brake_torque, speed_ratio, *, settled=None, window_spee
         if settled is not None:
             bad = np.asarray(settled)[m][order] == 0
             ax.plot(r[bad], y[bad], "x", color="k", ms=9, mew=1.5)
+        if base_hit is not None:
+            hit = np.asarray(base_hit)[m][order] > 0
+            ax.plot(r[hit], y[hit], "o", mfc="none", mec="r", ms=10, mew=1.5)
+        if period is not None:
+            two = np.asarray(period)[m][order] == 2
+            ax.plot(r[two], y[two], "s", mfc="none", mec="k", ms=12, mew=1.2)
+    if period is not None and np.any(np.asarray(period) == 2):
+        ax.plot([], [], "s", mfc="none", mec="k", ms=12, mew=1.2,
+                label="period 2 (mean of\ntwo revolutions)")
+    if base_hit is not None and np.any(np.asarray(base_hit) > 0):
+        ax.plot([], [], "o", mfc="none", mec="r", ms=10, mew=1.5, label="hits the base")
     if settled is not None and np.any(np.asarray(settled) == 0):
         ax.plot([], [], "x", color="k", ms=9, mew=1.5, label="not settled (no stable\n"
                 "orbit of 1 or 2 revolutions)")
@@ -409,6 +422,40 @@ def simulate_figure(rpm, brake_torque, speed_ratio, *, settled=None, window_spee
     ax.set_ylabel("speed ratio (output / input) [-]")
     ax.set_title("Steady-state speed ratio")
     ax.legend(title="brake torque", fontsize=7, title_fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def continuation_figure(c, *, title: str | None = None):
+    """Speed ratio along the continued branches (:class:`~bcvt_jax.Continuation`):
+    stable orbits solid, unstable dashed, period-2 branches in a second colour, and
+    the bifurcations marked (folds, period doublings, tori, branch points)."""
+    fig, ax = plt.subplots(figsize=(7, 4.6))
+    x_of = (lambda b: b.rpm) if c.along == "rpm" else (lambda b: b.brake_torque)  # noqa: E731
+    for k, b in enumerate(c.branches):
+        color = "C0" if b.period == 1 else "C1"
+        x, y = x_of(b), b.speed_ratio
+        # one line per run of equal stability, joined at the change
+        edges = np.flatnonzero(np.diff(b.stable.astype(int))) + 1
+        for lo, hi in zip(np.r_[0, edges], np.r_[edges, len(x)]):
+            seg = slice(max(lo - 1, 0), hi)
+            ax.plot(x[seg], y[seg], "-" if b.stable[lo] else "--", color=color, lw=1.6)
+        ax.plot([], [], "-", color=color, label=f"period {b.period}, stable")
+        if not np.all(b.stable):
+            ax.plot([], [], "--", color=color, label=f"period {b.period}, unstable")
+    style = {"fold": ("^", "k"), "period_doubling": ("s", "C3"), "torus": ("D", "C2"),
+             "branch_point": ("v", "C4")}
+    for kind, (marker, color) in style.items():
+        evs = [e for e in c.bifurcations if e.kind == kind]
+        if evs:
+            xs = [e.rpm if c.along == "rpm" else e.brake_torque for e in evs]
+            ax.plot(xs, [e.speed_ratio for e in evs], marker, color=color, ms=7, ls="none",
+                    label=kind.replace("_", " ") + "".join(f"\n  {v:.4g}" for v in xs))
+    ax.set_xlabel("input speed [rpm]" if c.along == "rpm" else "brake torque [N m]")
+    ax.set_ylabel("speed ratio (output / input) [-]")
+    ax.set_title(title or "Periodic orbits along the branch")
+    ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig

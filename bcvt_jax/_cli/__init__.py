@@ -17,7 +17,7 @@ import sys
 import warnings
 
 SUBCOMMANDS = ("kinematics", "pseudostatic", "simulate", "process", "synth", "fit", "compare",
-               "design", "sweep")
+               "design", "sweep", "continuation")
 
 
 def build_parser() -> argparse.ArgumentParser:

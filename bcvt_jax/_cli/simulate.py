@@ -181,7 +181,9 @@ def _plot(rows, path: Path, p, window: bool) -> None:
 
     fig = simulate_figure(rows[:, 0], rows[:, 1], rows[:, 2], settled=rows[:, COL["settled"]],
                           window_speed_ratio=rows[:, COL["window_speed_ratio"]] if window
-                          else None, params=p)
+                          else None, params=p,
+                          base_hit=rows[:, COL["base_contact_fraction"]] > 0,
+                          period=rows[:, COL["period"]])
     save_figure(fig, path)
     print(f"figure: {path}")
 

@@ -280,3 +280,30 @@ def settle(p: Params, drive: Drive, o: Options, forward_mode: bool = False):
     _, advance, result = cycle_map(orb.x, p, drive, o, forward_mode, orb.revolutions)
     result = RESULTS.where(failed(orb.result), orb.result, result)
     return orb, to_state(p, drive, orb.x, 0.0), advance / (2 * jnp.pi * orb.revolutions), result
+
+
+def map_derivatives(x, p: Params, drive: Drive, o: Options, revolutions=1,
+                    along: str = "rpm"):
+    """The revolution map at ``x`` with its derivatives, for continuation:
+    ``(map(x), d map / d x (n, n), d map / d lambda (n), output advance [rad],
+    result)``, ``lambda`` the crank speed [rev/min] (``along="rpm"``) or the brake
+    torque [N m] (``"brake_torque"``); n + 1 forward-mode passes."""
+    zero = jax.tree.map(jnp.zeros_like, (p, drive))
+    if along == "rpm":
+        d_lam = (zero[0], eqx.tree_at(lambda d: d.w2, zero[1], jnp.asarray(2 * jnp.pi / 60.0)))
+    else:
+        d_lam = (eqx.tree_at(lambda q: q.brake_torque, zero[0], jnp.asarray(1.0)), zero[1])
+
+    def f(z, pp, dd):
+        y, advance, result = cycle_map(z, pp, dd, o, True, revolutions)
+        return (y, advance), result
+
+    def tangent(v, dp):
+        (y, adv), (dy, _), result = jax.jvp(f, (x, p, drive), (v, *dp), has_aux=True)
+        return y, adv, dy, result
+
+    basis = jnp.eye(x.size)
+    y, adv, dy, result = jax.vmap(tangent, in_axes=(0, None), out_axes=(None, None, 0, None))(
+        basis, zero)
+    _, _, dlam, _ = tangent(jnp.zeros_like(x), d_lam)
+    return y, dy.T, dlam, adv, result

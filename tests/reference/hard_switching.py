@@ -447,7 +447,7 @@ def rigid_clevis(params: dict, rpm: float, t, n_units: int = 1):
 
 def simulate_hard(params: dict, rpm: float, brake_torque: float, t_end: float,
                   n_units: int = 1, rtol: float = 1e-10, atol: float = 1e-12,
-                  t_save=None, ripple: float = 0.0) -> HardResult:
+                  t_save=None, ripple: float = 0.0, start=None) -> HardResult:
     """Run the ideal-clutch reference from rest (docs/model.md section 2) to ``t_end`` [s].
 
     Args:
@@ -466,8 +466,10 @@ def simulate_hard(params: dict, rpm: float, brake_torque: float, t_end: float,
     n = model.n
     y = np.zeros(2 * n + 6)
     y[:n] = model.clevis(0.0)[0]
+    if start is not None:
+        y[:n], y[n:2 * n], y[2 * n + 1] = (np.asarray(a, float) for a in start)
     t = 0.0
-    mode, y = model.settle(t, y, Mode((False,) * n, True))
+    mode, y = model.settle(t, y, Mode((False,) * n, bool(y[2 * n + 1] <= 0.0)))
     segments, switches, steps = [], [], []
     zero_length = 0
     while True:
