@@ -88,7 +88,34 @@ QUASI_NEWTON_UNITS = 3
 def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]:
     """Shooting from a run up of ``warmup_cycles`` revolutions; returns the orbit
     and the Jacobian of the map over its period there (no gradients: see
-    :func:`orbit`).
+    :func:`orbit`). Where it finds none (and nothing failed), it runs up twice as
+    many revolutions more and searches once again: near a resonance the run up
+    can end too far from the orbit for Newton's method (the seed unloaded at
+    348 rpm: no orbit after 12 revolutions, found after 36). See :func:`_search`."""
+    p, drive = jax.lax.stop_gradient((p, drive))
+    n = 2 * p.n_units + 1
+
+    def again(c):
+        return (c[2] == 0) | ((c[2] < 2) & (c[0].result == RESULTS.no_orbit))
+
+    def attempt(c):
+        orb, _, tries, y = c
+        cycles = jnp.where(tries == 0, o.warmup_cycles, 2 * o.warmup_cycles)
+        new, jac, y1 = _search(p, drive, o, y, cycles)
+        new = eqx.tree_at(lambda r: r.newton_steps, new, new.newton_steps + orb.newton_steps)
+        return new, jac, tries + 1, y1
+
+    none = Orbit(x=jnp.zeros(n), residual=jnp.asarray(jnp.inf), multiplier=jnp.asarray(0.0),
+                 newton_steps=jnp.asarray(0), revolutions=jnp.asarray(1),
+                 result=RESULTS.successful)
+    init = (none, jnp.zeros((n, n)), jnp.asarray(0), rest_state(p, drive))
+    orb, jac, _, _ = jax.lax.while_loop(again, attempt, init)
+    return orb, jac
+
+
+def _search(p: Params, drive: Drive, o: Options, y_start, cycles):
+    """One orbit search from a run up of ``cycles`` revolutions from the full state
+    ``y_start``: ``(orbit, Jacobian of the map over its period, the run up's end)``.
 
     Each outer iteration evaluates the map and its exact Jacobian and takes a
     Newton step. From :data:`QUASI_NEWTON_UNITS` units on, Broyden steps follow
@@ -109,12 +136,11 @@ def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]
     so that the search cannot return to it). Where that search finds nothing, the
     period-1 orbit is returned.
     """
-    p, drive = jax.lax.stop_gradient((p, drive))
     T = period(drive)
-    k = o.warmup_cycles
     loose = Options(rtol=max(o.rtol, 1e-6), atol=max(o.atol, 1e-6), max_steps=o.max_steps)
-    ys, warmup = solve(p, drive, rest_state(p, drive), k * T, (k * T)[None], loose)
-    x0 = to_reduced(p, drive, ys[-1], k * T)
+    t_up = cycles * T
+    ys, warmup = solve(p, drive, y_start, t_up, t_up[None], loose)
+    x0 = to_reduced(p, drive, ys[-1], t_up)
     scale = 1.0 + jnp.abs(x0)
     n = x0.size
     eye = jnp.eye(n)
@@ -212,7 +238,7 @@ def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]
                            result)
     orb = Orbit(x=x, residual=res, multiplier=mult, newton_steps=c["total"], revolutions=m,
                 result=result)
-    return orb, jac
+    return orb, jac, ys[-1]
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
