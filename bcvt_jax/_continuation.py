@@ -259,7 +259,7 @@ class _Follower:
 
 def continue_orbits(params: Params, rpm, brake_torque, *, along: str = "rpm",
                     tol: float = 1e-6, max_points: int = 400, step: float = 0.01,
-                    max_step: float = 0.2, period_doubled: bool = True,
+                    max_step: float = 0.5, period_doubled: bool = True,
                     progress: bool = True, **opts) -> Continuation:
     """Follow the periodic orbit along ``rpm = (start, end)`` at ``brake_torque`` (a
     number), or along ``brake_torque = (start, end)`` at ``rpm`` with
@@ -355,18 +355,29 @@ def _period_two(params, one, ev, first, opts, tol, max_points, step, max_step, p
     ``first``: found point-wise just past it (where the period-1 orbit has a
     multiplier beyond -1) and followed on the two-revolution map from there, up to
     the doubling and away from it to the range's end: ``(branch, follower)``, or
-    None where not found."""
+    None where not found. On it a period doubling is one to period 4."""
     lam = first.rpm if one.along == "rpm" else first.brake_torque
-    at = lam[ev.index] if first.flip_test[ev.index] < 0 else lam[ev.index - 1]
     lam_ev = ev.rpm if one.along == "rpm" else ev.brake_torque
+    # the branch's points past the doubling, at least 1 % of the range away from it
+    # (right at it the period-2 orbit is the period-1 orbit): the first three
+    past = [i for i in range(lam.size) if first.flip_test[i] < 0
+            and abs(lam[i] - lam_ev) >= 0.01 * one.s_lam]
+    past.sort(key=lambda i: abs(lam[i] - lam_ev))
+    for i in past[:3]:
+        rpm, torque = one.point(lam[i])
+        orb = periodic_state(params, rpm, torque, throw=False, **opts)
+        if int(orb.revolutions) == 2 and not bool(np.asarray(failed(orb.result))):
+            break
+    else:
+        return None
+    at = lam[i]
     side = np.sign(at - lam_ev)
     bounds = (lam_ev, one.hi) if side > 0 else (one.lo, lam_ev)
-    rpm, torque = one.point(at)
-    orb = periodic_state(params, rpm, torque, **opts)
-    if int(orb.revolutions) != 2 or bool(np.asarray(failed(orb.result))):
-        return None
     two = _Follower(params, one.along, one.fixed, bounds, 2, opts, tol, max_points, step,
                     max_step, progress)
     back, _ = two.follow(np.asarray(orb.x), at, -side)
+    # back to the doubling, not past it (there the two-revolution map's fixed point is
+    # the period-1 orbit)
+    back = [q for q in back if side * (q[0][-1] - lam_ev) >= 0]
     away, ended = two.follow(np.asarray(orb.x), at, side)
     return _branch(two, 2, back[::-1] + away[1:], ended), two

@@ -214,9 +214,11 @@ def run_trace(params: Params, rpm, brake_torque, ts, *, y0=None, **opts) -> Trac
                  "run_trace")[0]
 
 
-def periodic_state(params: Params, rpm, brake_torque, **opts) -> Orbit:
-    """The periodic orbit (see :class:`Orbit`) at one operating point; vmappable."""
-    return _call(_orbit, params, rpm, brake_torque, (), opts, "periodic_state")[0]
+def periodic_state(params: Params, rpm, brake_torque, *, throw: bool = True, **opts) -> Orbit:
+    """The periodic orbit (see :class:`Orbit`) at one operating point; vmappable. With
+    ``throw=False`` a failure is in its ``result`` instead of raised."""
+    return _call(_orbit, params, rpm, brake_torque, (), opts, "periodic_state",
+                 throw=throw)[0]
 
 
 # --- simulate: many operating points, derived outputs -------------------------------

@@ -66,14 +66,14 @@ def test_a_fold_with_coexisting_orbits(fold):
 
 def test_the_seed_curve_follows_the_point_by_point_orbits():
     """The seed's unloaded curve, one unit, 200-600 rpm: one stable branch without a
-    bifurcation (the resonance at 348 rpm is steep but does not fold); at 250, 340 and
+    bifurcation (the resonance at 348 rpm is steep but does not fold); at 250, 348 and
     500 rpm its orbit is the one the point-by-point search finds from rest (at 348 rpm,
-    the peak, that search finds none: the continuation does)."""
+    the peak, only after its second, longer run up)."""
     c = continue_orbits(Params(), (200.0, 600.0), 0.0, progress=False)
     b = c.branches[0]
     assert c.bifurcations == [] and bool(np.all(b.stable))
     assert b.rpm[0] == 200.0 and b.rpm[-1] >= 600.0
-    rpm = np.array([250.0, 340.0, 500.0])
+    rpm = np.array([250.0, 348.0, 500.0])
     s = simulate(Params(), rpm, 0.0, duration=0.2)
     for r, ratio in zip(rpm, np.asarray(s.speed_ratio)):
         (o,) = c.orbits_at(r)

@@ -59,3 +59,20 @@ def test_period_one_below_the_flip(orbits):
     s = orbits
     assert int(s.period[0]) == 1 and bool(s.settled[0])
     np.testing.assert_allclose(float(s.speed_ratio[0]), ref.mean(), rtol=0.01)
+
+
+def test_continuation_finds_the_doubling_and_follows_period_two():
+    """Continued along rpm from 395 to 440 rpm, the period-1 branch flips between the
+    orbit search's last period-1 speed and its first period-2 one (measured at
+    411.06 rpm: a multiplier through -1, abruptly, as an engagement appears within the
+    cycle); the period-2 branch is followed from there, and at 430 rpm it is the
+    reference's alternating pair (mean of its 30 s run, 0.152766; measured 5e-5)."""
+    c = bcvt.continue_orbits(_params(), (395.0, 440.0), BRAKE, progress=False)
+    flips = [e for e in c.bifurcations if e.kind == "period_doubling" and e.branch == 0]
+    assert len(flips) == 1 and 400.0 < flips[0].rpm < 416.0, c.bifurcations
+    assert [b.period for b in c.branches] == [1, 2]
+    two = c.branches[1]
+    assert two.rpm.min() >= flips[0].rpm - 1e-9 and two.rpm.max() >= 440.0
+    (o,) = [o for o in c.orbits_at(430.0, branch=1) if o["stable"]]
+    np.testing.assert_allclose(o["speed_ratio"], 0.152766, rtol=1e-3)
+    assert not any(o["stable"] for o in c.orbits_at(430.0, branch=0))
