@@ -74,8 +74,11 @@ from ._optimise.identify import LogData as LogData  # noqa: E402
 from ._optimise.identify import fit as fit  # noqa: E402
 from ._optimise.identify import prepare_logs as prepare_logs  # noqa: E402
 from ._optimise.objectives import OBJECTIVES as OBJECTIVES  # noqa: E402
+from ._optimise.objectives import Cycles as Cycles  # noqa: E402
 from ._optimise.objectives import improve as improve  # noqa: E402
+from ._optimise.objectives import objective_values as objective_values  # noqa: E402
 from ._optimise.objectives import pareto_front as pareto_front  # noqa: E402
+from ._optimise.objectives import settled_cycles as settled_cycles  # noqa: E402
 from ._rig.process import ProcessedLog as ProcessedLog  # noqa: E402
 from ._rig.process import process_traces as process_traces  # noqa: E402
 from ._rig.process import read_log as read_log  # noqa: E402

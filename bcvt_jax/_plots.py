@@ -116,21 +116,19 @@ def design_figure(target, achieved, design: Params, reference: Params, *, curve=
     return fig
 
 
-def pareto_figure(front, target, names):
+def pareto_figure(front, names):
     """Designs along a two-objective trade-off (``front``: DesignResults from
     :func:`~bcvt_jax.pareto_front`): the front, each point numbered, and the
     linkages at both ends and the middle drawn at their bottom toggles."""
-    from ._optimise.objectives import OBJECTIVES
+    from ._optimise.objectives import UNITS
 
-    a = np.array([float(OBJECTIVES[names[0]](r.params, target)) for r in front])
-    b = np.array([float(OBJECTIVES[names[1]](r.params, target)) for r in front])
+    a, b = (np.array([r.objectives[n] for r in front]) for n in names)
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.4))
     ax0.plot(a, b, "o", color="C0", ms=4)  # no line: the front may jump between branches
     for k in range(len(front)):
         ax0.annotate(str(k), (a[k], b[k]), fontsize=6, xytext=(3, 3), textcoords="offset points")
-    units = {"link_force_max": "N", "input_torque_max": "N m"}
-    ax0.set_xlabel(f"{names[0]} [{units.get(names[0], '-')}]")
-    ax0.set_ylabel(f"{names[1]} [{units.get(names[1], '-')}]")
+    ax0.set_xlabel(f"{names[0]} [{UNITS[names[0]]}]")
+    ax0.set_ylabel(f"{names[1]} [{UNITS[names[1]]}]")
     ax0.set_title(f"{len(front)} designs that meet the curve: the trade-off", fontsize=9)
     ax0.grid(alpha=0.3)
     picks = sorted({0, len(front) // 2, len(front) - 1})

@@ -28,24 +28,40 @@ def add_parser(sub) -> None:
     p.add_argument("--model", choices=("dynamic", "pseudostatic"), default="dynamic",
                    help="speed-ratio model: the dynamic steady state (default) or the fast "
                    "pseudo-static one, for a first design")
-    p.add_argument("--starts", type=int, default=4, help="starting points (default 4)")
+    p.add_argument("--starts", type=int, default=4,
+                   help="starting points (default 4), vmapped: of the curve's least squares, "
+                        "and of --minimize/--maximize (the design found and perturbations of "
+                        "it; the best feasible is kept)")
     p.add_argument("--max-steps", type=int, default=60,
                    help="solver steps per penalty round (default 60)")
     p.add_argument("--tolerance", type=float, default=0.02,
                    help="accepted RMS error as a fraction of the target's range (default 0.02)")
-    p.add_argument("--minimize", choices=("link_force_max", "input_torque_max"), default=None,
+    p.add_argument("--minimize", default=None, choices=("link_force_max", "input_torque_max",
+                                                        "bearing_load_max", "output_ripple"),
                    help="once the target is met, move along the family of linkages that "
-                        "meet it to lower this (peak coupler force [N] or peak crank torque "
-                        "[N m] at the largest target torque), the curve held within "
-                        "--tolerance and every constraint met (optax L-BFGS in an "
-                        "augmented-Lagrangian loop; --model pseudostatic)")
+                        "meet it to lower this, the curve held within --tolerance and every "
+                        "constraint met (optax L-BFGS in an augmented-Lagrangian loop): "
+                        "link_force_max, peak coupler force [N], or input_torque_max, peak "
+                        "crank torque [N m], both pseudo-static at the largest target torque; "
+                        "bearing_load_max, peak load on the crank or output bearing [N], or "
+                        "output_ripple, (max - min) / mean output speed at the worst target "
+                        "point [-], both over the settled cycle (--model dynamic)")
+    p.add_argument("--maximize", default=None, choices=("efficiency",),
+                   help="as --minimize, but raise this: efficiency, output over input energy "
+                        "of the settled cycles with equal time at every target point "
+                        "(sum of output powers / sum of input powers; --model dynamic)")
     p.add_argument("--pareto", metavar="A,B", default=None,
                    help="instead of one design, the trade-off between two objectives (of "
-                        "link_force_max, input_torque_max) with the curve held: --designs "
-                        "designs from A at its least to B at its least, written as a CSV "
-                        "table to --out (FRONT.csv) with a figure; --model pseudostatic")
+                        "the --minimize and --maximize names, e.g. link_force_max,efficiency) "
+                        "with the curve held: --designs designs from A at its best to B at "
+                        "its best, written as a CSV table to --out (FRONT.csv) with a figure")
     p.add_argument("--designs", type=int, default=20, metavar="N",
                    help="designs along the --pareto front (default 20)")
+    p.add_argument("--rounds", type=int, default=8,
+                   help="augmented-Lagrangian rounds of --minimize/--maximize/--pareto "
+                        "(default 8; it stops sooner once feasible and no longer improving)")
+    p.add_argument("--inner-steps", type=int, default=40,
+                   help="L-BFGS steps per round (default 40)")
     p.add_argument("--constraint", action="append", default=[], metavar="NAME=VALUE",
                    help="override a constraint limit, e.g. transmission_angle_min_deg=45")
     _common.add_figure_options(p)
@@ -70,27 +86,32 @@ def run(args) -> int | None:
     matplotlib.use("Agg")
 
     from .. import (
-        OBJECTIVES,
         RESULTS,
         Constraints,
         design,
         design_figure,
         improve,
+        objective_values,
         read_target,
         save_params,
     )
     from .._optimise.freeparams import expand_free, param_value
+    from .._optimise.objectives import PSEUDOSTATIC
 
     start, tables = _common.read_params(args)
     constraints = Constraints.from_table(_constraint_table(tables.get("constraints", {}),
                                                            args.constraint))
     target = read_target(args.target)
     _common.require(args.starts >= 1, "--starts must be at least 1")
-    for option, given in (("--minimize", args.minimize), ("--pareto", args.pareto)):
-        _common.require(given is None or args.model == "pseudostatic",
-                        f"{option} needs --model pseudostatic in this version (the dynamic "
-                        "model's curve constraint is not yet differentiated in reverse mode)")
+    _common.require(args.minimize is None or args.maximize is None,
+                    "give --minimize or --maximize, not both")
+    _common.require(args.rounds >= 1 and args.inner_steps >= 1,
+                    "--rounds and --inner-steps must be at least 1")
     pareto = _pareto_names(args) if args.pareto else None
+    named = pareto or [n for n in (args.minimize, args.maximize) if n]
+    dynamic = [n for n in named if n not in PSEUDOSTATIC]
+    _common.require(args.model == "dynamic" or not dynamic,
+                    f"{', '.join(dynamic)} comes from the settled cycle: it needs --model dynamic")
     free = list(expand_free(args.free.split(","), start))
     print(f"design: {len(free)} free parameters ({', '.join(free)}), {target.rpm.size} target "
           f"points, {args.model} model, {args.starts} starts")
@@ -101,16 +122,19 @@ def run(args) -> int | None:
     if pareto and met:
         return _front(args, target, result.params, pareto, free, constraints)
     improved = {}
-    if met and args.minimize:
+    name = args.minimize or args.maximize
+    if met and name:
         plain = result
-        result = improve(target, plain.params, minimize=args.minimize, free=free,
-                         constraints=constraints, model=args.model, tolerance=args.tolerance)
-        before, after = (float(OBJECTIVES[args.minimize](r.params, target))
-                         for r in (plain, result))
-        improved = {"minimized": args.minimize, "objective_of_plain_design": before,
-                    "objective": after}
-        print(f"{args.minimize}: {before:.4g} -> {after:.4g} ({100 * (after / before - 1):+.1f} "
-              f"%), curve within {100 * result.rms_error:.2f} % of the target's range")
+        result = improve(target, plain.params, **{"maximize" if args.maximize else "minimize":
+                                                  name}, free=free, constraints=constraints,
+                         model=args.model, tolerance=args.tolerance, n_starts=args.starts,
+                         rounds=args.rounds, inner_steps=args.inner_steps)
+        before = objective_values(plain.params, target, args.model)[name]
+        after = result.objectives[name]
+        key = "maximized" if args.maximize else "minimized"
+        improved = {key: name, "objective_of_plain_design": before, "objective": after}
+        print(f"{name}: {before:.4g} -> {after:.4g} ({100 * (after / before - 1):+.2f} %), "
+              f"curve within {100 * result.rms_error:.2f} % of the target's range")
     summary = {
         "target": str(args.target), "model": args.model, "free": free,
         "rms_error_of_range": result.rms_error, "steps": result.steps,
@@ -174,32 +198,37 @@ def _pareto_names(args) -> tuple[str, str]:
     names = tuple(n.strip() for n in args.pareto.split(",") if n.strip())
     _common.require(len(names) == 2 and names[0] != names[1] and all(
         n in OBJECTIVES for n in names), f"--pareto needs two different objectives of "
-        f"{', '.join(OBJECTIVES)}, like link_force_max,input_torque_max; got {args.pareto!r}")
+        f"{', '.join(OBJECTIVES)}, like link_force_max,efficiency; got {args.pareto!r}")
     _common.require(3 <= args.designs <= 200, "--designs must be 3 .. 200")
     _common.require(str(args.out).endswith(".csv"), "--pareto writes a table: give --out "
                     "FRONT.csv")
-    _common.require(args.minimize is None, "give --pareto or --minimize, not both")
+    _common.require(args.minimize is None and args.maximize is None,
+                    "give --pareto or --minimize/--maximize, not both")
     return names
 
 
 def _front(args, target, plain, names, free, constraints) -> None:
+    import time
+
     import numpy as np
 
-    from .. import OBJECTIVES, pareto_figure, pareto_front
+    from .. import pareto_figure, pareto_front
     from .._optimise.freeparams import param_value
 
-    print(f"pareto: {args.designs} designs between {names[0]} and {names[1]} at their least")
+    print(f"pareto: {args.designs} designs between {names[0]} and {names[1]} at their best")
+    t0 = time.perf_counter()
     front = pareto_front(target, plain, names, n_designs=args.designs, free=free,
-                         constraints=constraints, model=args.model, tolerance=args.tolerance)
+                         constraints=constraints, model=args.model, tolerance=args.tolerance,
+                         rounds=args.rounds, inner_steps=args.inner_steps)
     header = ["design", *names, "rms_error_of_range", *free]
-    rows = [[k, *(float(OBJECTIVES[n](r.params, target)) for n in names), r.rms_error,
+    rows = [[k, *(r.objectives[n] for n in names), r.rms_error,
              *(float(param_value(r.params, n)) for n in free)] for k, r in enumerate(front)]
     _common.write_csv(args.out, header, np.array(rows))
-    print(f"{len(front)} designs on the front; {names[0]} "
+    print(f"{len(front)} designs on the front in {time.perf_counter() - t0:.1f} s; {names[0]} "
           f"{min(r[1] for r in rows):.4g} .. {max(r[1] for r in rows):.4g}, {names[1]} "
           f"{min(r[2] for r in rows):.4g} .. {max(r[2] for r in rows):.4g}")
     print(f"wrote {args.out}")
     fig_path = _common.figure_path(args)
     if fig_path:
-        _common.save_figure(pareto_figure(front, target, names), fig_path)
+        _common.save_figure(pareto_figure(front, names), fig_path)
         print(f"wrote {fig_path}")

@@ -122,11 +122,8 @@ def model_speed_ratio(p: Params, target: Target, model: str = "dynamic",
     if model == "pseudostatic":
         return pseudostatic_speed_ratio(p, target.brake_torque)
     if model == "dynamic":
-        # Only a crank-rocker can be simulated: others get the seed's links and a NaN.
-        ok = is_crank_rocker(p)
-        seed = Params()
-        safe = eqx.tree_at(lambda q: [q.r1, q.r2, q.r3, q.r4], p,
-                           [jnp.where(ok, getattr(p, n), getattr(seed, n)) for n in LINKS])
+        safe, ok = simulable(p)
+
         def one(rpm, torque):
             _, _, ratio, result = settle(*operating_point(safe, rpm, torque), options,
                                          forward_mode=True)
@@ -135,6 +132,16 @@ def model_speed_ratio(p: Params, target: Target, model: str = "dynamic",
         ratio = jax.vmap(one)(target.rpm, target.brake_torque)
         return jnp.where(ok, ratio, jnp.nan)
     raise ParameterError(f"unknown model {model!r} (use 'dynamic' or 'pseudostatic')")
+
+
+def simulable(p: Params) -> tuple[Params, jnp.ndarray]:
+    """``(p, True)`` for a crank-rocker; otherwise the seed's links in ``p`` and False
+    (only a crank-rocker can be simulated: the caller turns its outputs into NaN)."""
+    ok = is_crank_rocker(p)
+    seed = Params()
+    safe = eqx.tree_at(lambda q: [q.r1, q.r2, q.r3, q.r4], p,
+                       [jnp.where(ok, getattr(p, n), getattr(seed, n)) for n in LINKS])
+    return safe, ok
 
 
 def constraint_margins(p: Params, target: Target, c: Constraints) -> dict[str, jnp.ndarray]:
@@ -192,6 +199,9 @@ class DesignResult(eqx.Module):
             points, to first order): the dimensions with the smallest relative
             tolerance must be held tightest when the design is built. A value the
             curve does not depend on, or pinned at its bound, is left out.
+        objectives: by name, the value of every objective of
+            :data:`~bcvt_jax.OBJECTIVES` the design's model gives (see
+            :func:`~bcvt_jax.objective_values`; set by :func:`~bcvt_jax.improve`).
     """
 
     params: Params
@@ -204,6 +214,7 @@ class DesignResult(eqx.Module):
     result: RESULTS
     sensitivity: np.ndarray | None = None
     dimension_tolerance: dict | None = None
+    objectives: dict | None = None
 
     def shortfall(self, tolerance: float) -> str:
         """Why this design does not meet its target (one line, naming the binding or
@@ -307,7 +318,7 @@ def _residuals_and_ratio(y, pb: _Problem):
 
 
 def _result(fs, start, target, c, y, achieved, steps, scale, tolerance, throw,
-            d_ratio_dy) -> DesignResult:
+            d_ratio_dy, objectives=None) -> DesignResult:
     """The :class:`DesignResult` at ``y``; ``d_ratio_dy`` (n_points, n_free): the
     speed ratios' derivatives in the transformed coordinates."""
     p = fs.to_params(start, y)
@@ -325,7 +336,8 @@ def _result(fs, start, target, c, y, achieved, steps, scale, tolerance, throw,
     result = DesignResult(params=p, achieved=achieved, rms_error=rms, margins=margins,
                           binding=binding, feasible=feasible, steps=steps,
                           result=RESULTS.successful if ok else RESULTS.infeasible,
-                          sensitivity=sens, dimension_tolerance=dim_tol)
+                          sensitivity=sens, dimension_tolerance=dim_tol,
+                          objectives=objectives)
     if not ok and throw:
         err = FitError(result.shortfall(tolerance))
         err.result = result  # the best design found, for inspection

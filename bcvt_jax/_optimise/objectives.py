@@ -3,28 +3,45 @@ serves the machine best.
 
 A torque-speed-ratio curve fixes the transmission's swing and spring, not its
 proportions: a whole family of linkages meets it. :func:`improve` moves along
-that family from a design that meets the target, lowering a chosen quantity
-(:data:`OBJECTIVES`) while the curve stays within its tolerance and every
-constraint of :func:`~bcvt_jax.constraint_margins` holds.
+that family from a design that meets the target, lowering (or, for
+:data:`MAXIMISED`, raising) a chosen quantity (:data:`OBJECTIVES`) while the
+curve stays within its tolerance and every constraint of
+:func:`~bcvt_jax.constraint_margins` holds.
+
+Two kinds of objective. The pseudo-static ones (:data:`PSEUDOSTATIC`) are the
+design constraints' loads in closed form, at the largest target torque. The
+dynamic ones are read from the settled cycle at every target point
+(:func:`settled_cycles`): efficiency, bearing loads and output-speed ripple come
+from inertia, damping and clutch slip, which the pseudo-static model leaves out
+(with one unit its bearing load is the link force, and it has no output inertia
+to smooth the ripple). They need the dynamic model, and are differentiated in
+forward mode (implicit-function tangents of the orbit, one per free value).
 
 It is not least squares, so it is solved with optax: an augmented-Lagrangian
 loop (Powell-Hestenes-Rockafellar, for inequality constraints ``g >= 0``) around
 L-BFGS with a zoom line search, in the free set's unbounded coordinates (bounds
-hold by the transform). Each inner solve is one jitted ``lax`` loop.
+hold by the transform), from one or several starts at once (vmapped). Each
+inner solve is one jitted ``lax`` loop.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import RESULTS, FitError
+from .._errors import RESULTS, FitError, failed
+from .._model.dynamics import to_state
 from .._model.kinematics import fourbar
 from .._model.params import Params
 from .._model.pseudostatic import torque_demand
+from .._simulate import bearing_loads
+from .._solve.orbit import orbit_forward
+from .._solve.solve import Options, operating_point, period, run
 from .design import (
     DEFAULT_FREE,
     Constraints,
@@ -34,8 +51,13 @@ from .design import (
     _target_scale,
     constraint_margins,
     model_speed_ratio,
+    simulable,
 )
 from .freeparams import free_set
+
+#: Samples of a settled cycle, as :func:`~bcvt_jax.simulate`'s default
+#: ``samples_per_cycle`` (so that the powers and loads are the same numbers).
+CYCLE_SAMPLES = 360
 
 
 def _crank_angles():
@@ -56,60 +78,206 @@ def input_torque_max(p: Params, target: Target):
     return torque_demand(p, jnp.max(target.brake_torque)) * jnp.max(k24)
 
 
-#: What :func:`improve` can lower, by name: ``f(params, target)``.
-OBJECTIVES = {"link_force_max": link_force_max, "input_torque_max": input_torque_max}
+class Cycles(eqx.Module):
+    """The settled cycle at each target point, shape (n,) each; NaN where the
+    point failed or the linkage is not a crank-rocker.
+
+    Attributes:
+        speed_ratio: output / crank rotation over the cycle [-].
+        input_power, output_power: mean power into the crank and into the load
+            [W] (as :class:`~bcvt_jax.Simulation`'s).
+        bearing_load: peak radial load on the crank bearing O2 or the output-axis
+            bearing O4, whichever is larger, over the cycle [N].
+        output_ripple: the output speed's swing over the cycle, (max - min) /
+            mean [-].
+    """
+
+    speed_ratio: jnp.ndarray
+    input_power: jnp.ndarray
+    output_power: jnp.ndarray
+    bearing_load: jnp.ndarray
+    output_ripple: jnp.ndarray
+
+
+def settled_cycles(p: Params, target: Target, options: Options = Options()) -> Cycles:
+    """The dynamic model's settled cycle at every target point (one vmapped solve,
+    :data:`CYCLE_SAMPLES` samples), forward-mode differentiable."""
+    safe, ok = simulable(p)
+
+    def one(rpm, torque):
+        q, drive = operating_point(safe, rpm, torque)
+        orb = orbit_forward(q, drive, options)
+        tc = jnp.linspace(0.0, orb.revolutions * period(drive), CYCLE_SAMPLES + 1)
+        cyc, result = run(q, drive, to_state(q, drive, orb.x, 0.0), tc, options,
+                          forward_mode=True)
+        w2 = drive.crank(cyc.t[:-1])[1]
+        wo = cyc.wo[:-1]
+        o2, o4, _ = bearing_loads(q, cyc)
+        out = Cycles(
+            speed_ratio=cyc.tho[-1] / (2 * jnp.pi * orb.revolutions),
+            input_power=jnp.mean(jnp.sum(cyc.input_torque[:-1], axis=-1) * w2),
+            output_power=jnp.mean(cyc.brake_torque[:-1] * wo),
+            bearing_load=jnp.maximum(jnp.max(o2), jnp.max(o4)),
+            output_ripple=(jnp.max(wo) - jnp.min(wo)) / jnp.mean(wo),
+        )
+        bad = failed(orb.result) | failed(result) | ~ok
+        return jax.tree.map(lambda v: jnp.where(bad, jnp.nan, v), out)
+
+    return jax.vmap(one)(target.rpm, target.brake_torque)
+
+
+def efficiency(p: Params, target: Target, cycles: Cycles | None = None):
+    """Efficiency [-] of a duty cycle spending equal time at every target point:
+    the settled cycles' output energy over their input energy, ``sum P_out / sum
+    P_in`` (the losses: bearing drag, spring damping, clutch slip). ``cycles``:
+    :func:`settled_cycles` of ``p``, when the caller has them."""
+    c = settled_cycles(p, target) if cycles is None else cycles
+    return jnp.sum(c.output_power) / jnp.sum(c.input_power)
+
+
+def bearing_load_max(p: Params, target: Target, cycles: Cycles | None = None):
+    """Peak radial bearing load [N] (crank bearing O2 or output-axis bearing O4)
+    over the settled cycles of every target point, inertia and the spring's
+    overshoot included."""
+    c = settled_cycles(p, target) if cycles is None else cycles
+    return jnp.max(c.bearing_load)
+
+
+def output_ripple(p: Params, target: Target, cycles: Cycles | None = None):
+    """Output-speed ripple [-]: ``(max - min) / mean`` of the output speed over the
+    settled cycle, at the worst target point (with several units their strokes
+    overlap and the output inertia smooths what is left)."""
+    c = settled_cycles(p, target) if cycles is None else cycles
+    return jnp.max(c.output_ripple)
+
+
+#: What :func:`improve` can lower or raise, by name: ``f(params, target)`` (the
+#: dynamic ones also take ``cycles``, :func:`settled_cycles` of ``params``).
+OBJECTIVES = {"link_force_max": link_force_max, "input_torque_max": input_torque_max,
+              "bearing_load_max": bearing_load_max, "output_ripple": output_ripple,
+              "efficiency": efficiency}
+#: Objectives the pseudo-static model gives; the others need the dynamic model.
+PSEUDOSTATIC = ("link_force_max", "input_torque_max")
+#: Objectives that are raised, not lowered.
+MAXIMISED = ("efficiency",)
+#: Each objective's unit, for tables and figures.
+UNITS = {"link_force_max": "N", "input_torque_max": "N m", "bearing_load_max": "N",
+         "output_ripple": "-", "efficiency": "-"}
+
+
+def _values(p: Params, target: Target, cycles: Cycles | None) -> dict:
+    """Every objective available (the dynamic ones only with ``cycles``)."""
+    return {n: f(p, target) if n in PSEUDOSTATIC else f(p, target, cycles)
+            for n, f in OBJECTIVES.items() if n in PSEUDOSTATIC or cycles is not None}
+
+
+@functools.partial(jax.jit, static_argnames=("model", "options"))
+def _values_program(p, target, model, options):
+    cycles = settled_cycles(p, target, options) if model == "dynamic" else None
+    return _values(p, target, cycles)
+
+
+def objective_values(p: Params, target: Target, model: str = "dynamic",
+                     options: Options = Options()) -> dict[str, float]:
+    """The value of every objective ``model`` gives for design ``p`` (the
+    pseudo-static model: those of :data:`PSEUDOSTATIC`), by name."""
+    return {k: float(v) for k, v in _values_program(p, target, model, options).items()}
+
+
+def _forward_gradient(fn):
+    """``fn(y, *args)`` (a scalar) with its gradient in ``y`` computed in forward
+    mode, one tangent per free value, for solvers that ask ``jax.grad`` (the
+    dynamic model's solves are differentiated forward); ``args`` get none."""
+
+    @jax.custom_vjp
+    def f(y, *args):
+        return fn(y, *args)
+
+    def fwd(y, *args):
+        grad, value = jax.jacfwd(lambda v: (fn(v, *args),) * 2, has_aux=True)(y)
+        return value, (grad, args)
+
+    def bwd(res, ct):
+        grad, args = res
+        return (ct * grad, *jax.tree.map(jnp.zeros_like, args))
+
+    f.defvjp(fwd, bwd)
+    return f
 
 
 def improve(
     target: Target,
     start: Params,
     *,
-    minimize: str,
+    minimize: str | None = None,
+    maximize: str | None = None,
     limits: dict[str, float] | None = None,
     free: Sequence[str] = DEFAULT_FREE,
     constraints: Constraints = Constraints(),
     model: str = "pseudostatic",
     tolerance: float = 0.02,
+    n_starts: int = 1,
+    seed: int = 0,
     rounds: int = 8,
     inner_steps: int = 40,
+    options: Options = Options(),
     progress: bool = True,
 ) -> DesignResult:
-    """Lower ``OBJECTIVES[minimize]`` from ``start`` (a design that meets ``target``,
-    e.g. from :func:`~bcvt_jax.design`) with the curve held within ``tolerance``
-    (RMS, fraction of the target's range), every constraint met and each objective
-    named in ``limits`` at most its value there.
+    """Lower ``OBJECTIVES[minimize]`` (or raise ``OBJECTIVES[maximize]``, one of
+    :data:`MAXIMISED`) from ``start`` (a design that meets ``target``, e.g. from
+    :func:`~bcvt_jax.design`) with the curve held within ``tolerance`` (RMS,
+    fraction of the target's range), every constraint met and each objective named
+    in ``limits`` on the right side of its value there (at most, or for a
+    maximised one at least).
 
-    Returns the design as :func:`~bcvt_jax.design` does; raises
-    :class:`~bcvt_jax.FitError` when the result breaks the curve or a constraint.
+    ``n_starts``: ``start`` and ``n_starts - 1`` normal perturbations of it (0.3 in
+    the free set's coordinates, ``seed``), solved together (vmapped); the best
+    feasible one is returned. ``options``: the dynamic model's solver settings.
+    Returns the design as :func:`~bcvt_jax.design` does, with its objectives'
+    values; raises :class:`~bcvt_jax.FitError` when the result breaks the curve or
+    a constraint.
     """
+    if (minimize is None) == (maximize is None):
+        raise FitError("give one objective: minimize=NAME or maximize=NAME")
+    name = minimize if maximize is None else maximize
+    if name in OBJECTIVES and (name in MAXIMISED) != (maximize is not None):
+        raise FitError(f"{name!r} is {'maximised' if name in MAXIMISED else 'minimised'}: "
+                       f"pass {'maximize' if name in MAXIMISED else 'minimize'}={name!r}")
+    if n_starts < 1:
+        raise FitError("n_starts must be at least 1")
     limits = dict(limits or {})
-    solve = _Improver(target, start, minimize, tuple(limits), tuple(free), constraints, model,
-                      tolerance, rounds, inner_steps)
-    return solve(solve.fs.to_y(start), limits, progress)
+    solve = _Improver(target, start, name, tuple(limits), tuple(free), constraints, model,
+                      tolerance, rounds, inner_steps, options)
+    return solve(solve.fs.starts(start, n_starts, seed, spread=0.3), limits, progress)
 
 
 def pareto_front(target: Target, start: Params, objectives: tuple[str, str], *,
                  n_designs: int = 20, free: Sequence[str] = DEFAULT_FREE,
                  constraints: Constraints = Constraints(), model: str = "pseudostatic",
-                 tolerance: float = 0.02, progress: bool = True) -> list[DesignResult]:
+                 tolerance: float = 0.02, rounds: int = 8, inner_steps: int = 40,
+                 options: Options = Options(), progress: bool = True) -> list[DesignResult]:
     """Designs along the trade-off between two objectives with the curve held: the
-    first objective at its least, then at its least under ``n_designs - 2`` evenly
-    spaced limits on the second, then the second at its least. Each starts from its
-    neighbour, and all but the last share one compiled solve (the first is the
-    capped problem with no cap)."""
+    first objective at its best (least, or most for :data:`MAXIMISED`), then at its
+    best under ``n_designs - 2`` evenly spaced limits on the second, then the second
+    at its best. Each starts from its neighbour, and all but the last share one
+    compiled solve (the first is the limited problem with no limit)."""
     a, b = objectives
+    sense = lambda n: {"maximize" if n in MAXIMISED else "minimize": n}  # noqa: E731
     solve = _Improver(target, start, a, (b,), tuple(free), constraints, model, tolerance,
-                      rounds=8, inner_steps=40)
-    end_a = solve(solve.fs.to_y(start), {b: np.inf}, False)
-    end_b = improve(target, start, minimize=b, free=free, constraints=constraints,
-                    model=model, tolerance=tolerance, progress=False)
-    lo, hi = (float(OBJECTIVES[b](e.params, target)) for e in (end_b, end_a))
+                      rounds, inner_steps, options)
+    y0 = solve.fs.to_y(start)[None]
+    end_a = solve(y0, {b: np.inf}, False)
+    end_b = improve(target, start, **sense(b), free=free, constraints=constraints,
+                    model=model, tolerance=tolerance, rounds=rounds, inner_steps=inner_steps,
+                    options=options, progress=False)
     front, y = [end_a], solve.fs.to_y(end_a.params)
-    for k, cap in enumerate(np.linspace(hi, lo, n_designs)[1:-1], start=2):
-        r = solve(y, {b: float(cap)}, False, throw=False)
+    limits = np.linspace(end_a.objectives[b], end_b.objectives[b], n_designs)[1:-1]
+    for k, limit in enumerate(limits, start=2):
+        r = solve(y[None], {b: float(limit)}, False, throw=False)
         if progress:
-            print(f"pareto: design {k}/{n_designs}: {b} <= {cap:.4g}: {a} "
-                  f"{float(OBJECTIVES[a](r.params, target)):.4g}", flush=True)
+            side = ">=" if b in MAXIMISED else "<="
+            print(f"pareto: design {k}/{n_designs}: {b} {side} {limit:.4g}: {a} "
+                  f"{r.objectives[a]:.4g}", flush=True)
         if bool(r.result == RESULTS.successful):
             front.append(r)
             y = solve.fs.to_y(r.params)
@@ -118,42 +286,54 @@ def pareto_front(target: Target, start: Params, objectives: tuple[str, str], *,
 
 class _Improver:
     """The augmented-Lagrangian solve of one problem, compiled once and run from any
-    start with any limits (see :func:`improve`)."""
+    starts with any limits (see :func:`improve`)."""
 
-    def __init__(self, target, start, minimize, limited, free, constraints, model,
-                 tolerance, rounds, inner_steps):
+    def __init__(self, target, start, objective, limited, free, constraints, model,
+                 tolerance, rounds, inner_steps, options):
         import optax
 
-        for name in (minimize, *limited):
+        for name in (objective, *limited):
             if name not in OBJECTIVES:
                 raise FitError(f"unknown objective {name!r} (known: {', '.join(OBJECTIVES)})")
-        self.target, self.start, self.minimize, self.limited = target, start, minimize, limited
+            if model != "dynamic" and name not in PSEUDOSTATIC:
+                raise FitError(f"objective {name!r} comes from the settled cycle: it needs "
+                               "the dynamic model")
+        self.target, self.start, self.objective, self.limited = target, start, objective, limited
         self.constraints, self.model, self.tolerance = constraints, model, tolerance
         self.rounds, self.inner_steps = rounds, inner_steps
         self.fs = fs = free_set(free, start, constraints.bounds())
         self.scale = scale = _target_scale(target)
-        objective = OBJECTIVES[minimize]
-        f0 = float(objective(start, target))
+        # +1 lowers, -1 raises; a limit holds where sign * (limit - value) >= 0
+        sign = jnp.asarray([-1.0 if n in MAXIMISED else 1.0 for n in (objective, *limited)])
 
-        def parts(y, caps):
+        def parts(y, caps, ref):
+            """(objective, constraints g >= 0, achieved ratios, every objective's value);
+            the objective and the limits relative to ``ref``, their values at the start."""
             p = fs.to_params(start, y)
-            achieved = model_speed_ratio(p, target, model)
+            if model == "dynamic":
+                cycles = settled_cycles(p, target, options)
+                achieved = cycles.speed_ratio
+            else:
+                cycles, achieved = None, model_speed_ratio(p, target, model)
+            values = _values(p, target, cycles)
+            v = jnp.stack([values[n] for n in (objective, *limited)])
             rms = jnp.sqrt(jnp.mean((achieved - target.speed_ratio) ** 2)) / scale
             # aim inside each limit, so that the result holds it, not just touches it
-            g = [0.95 - rms / tolerance]
-            g += [m - 1e-3 for m in constraint_margins(p, target, constraints).values()]
-            g += [1.0 - OBJECTIVES[n](p, target) / caps[i] for i, n in enumerate(limited)]
-            return objective(p, target) / f0, jnp.stack(g)
+            g = [jnp.atleast_1d(0.95 - rms / tolerance)]
+            g.append(jnp.stack(list(constraint_margins(p, target, constraints).values())) - 1e-3)
+            g.append(jnp.where(jnp.isinf(caps), 1.0, sign[1:] * (caps - v[1:]) / ref[1:]))
+            return sign[0] * v[0] / ref[0], jnp.concatenate(g), achieved, values
 
-        def lagrangian(y, caps, lam, rho):
-            f, g = parts(y, caps)
+        def lagrangian(y, caps, ref, lam, rho):
+            f, g = parts(y, caps, ref)[:2]
             return f + jnp.sum(jnp.maximum(0.0, lam - rho * g) ** 2 - lam**2) / (2 * rho)
 
+        if model == "dynamic":
+            lagrangian = _forward_gradient(lagrangian)
         opt = optax.lbfgs()
 
-        @jax.jit
-        def inner(y, caps, lam, rho):
-            fn = lambda v: lagrangian(v, caps, lam, rho)  # noqa: E731
+        def inner(y, caps, ref, lam, rho):
+            fn = lambda v: lagrangian(v, caps, ref, lam, rho)  # noqa: E731
             value_and_grad = optax.value_and_grad_from_state(fn)
 
             def step(_, carry):
@@ -165,32 +345,61 @@ class _Improver:
 
             return jax.lax.fori_loop(0, inner_steps, step, (y, opt.init(y)))[0]
 
-        self.parts, self.inner = jax.jit(parts), inner
+        def evaluate(y, caps, ref):
+            """``parts`` and d(achieved)/dy (forward mode, for the tolerances)."""
+            def both(v):
+                out = parts(v, caps, ref)
+                return out[2], out
+
+            d_achieved, out = jax.jacfwd(both, has_aux=True)(y)
+            return out, d_achieved
+
+        starts = (0, None, None, 0, 0)
+        self.inner = jax.jit(jax.vmap(inner, in_axes=starts))
+        self.evaluate = jax.jit(jax.vmap(evaluate, in_axes=(0, None, None)))
 
     def __call__(self, y, limits: dict, progress: bool, throw: bool = True) -> DesignResult:
-        caps = jnp.asarray([limits[n] for n in self.limited], float)
+        """Solve from the starts ``y`` (shape (n_starts, n_free)); the best feasible."""
         y = jnp.asarray(y, float)
-        lam = jnp.zeros(len(self.parts(y, caps)[1]))
-        rho = 10.0
-        worst, last = np.inf, np.inf
-        for k in range(self.rounds):
-            y = self.inner(y, caps, lam, rho)
-            f, g = (np.asarray(a) for a in self.parts(y, caps))
-            lam = jnp.maximum(0.0, lam - rho * jnp.asarray(g))
-            violation = float(np.max(np.maximum(0.0, -g)))
+        k = y.shape[0]
+        caps = jnp.asarray([limits[n] for n in self.limited], float)
+        ones = jnp.ones(1 + len(self.limited))
+        (_, g, _, values), _ = self.evaluate(y[:1], caps, ones)
+        # the start's values, as positive scales (a limit's scale: its limit, if given)
+        ref = np.abs([float(values[n][0]) for n in (self.objective, *self.limited)])
+        ref = jnp.asarray(np.where(ref > 0, ref, 1.0))
+        lam = jnp.zeros((k, g.shape[1]))
+        rho = np.full(k, 10.0)
+        worst, last = np.full(k, np.inf), np.full(k, np.inf)
+        for r in range(self.rounds):
+            y = self.inner(y, caps, ref, lam, jnp.asarray(rho))
+            (f, g, achieved, values), d_achieved = self.evaluate(y, caps, ref)
+            f, g = np.asarray(f), np.asarray(g)
+            lam = jnp.maximum(0.0, lam - jnp.asarray(rho)[:, None] * g)
+            violation = np.max(np.maximum(0.0, -g), axis=1)
+            violation = np.where(np.isfinite(violation), violation, np.inf)
+            best = _best(f, violation)
             if progress:
-                print(f"improve {self.minimize}: round {k + 1}  objective {f:.4f} of the "
-                      f"start  worst violation {violation:.2e}", flush=True)
-            if violation > 0.25 * worst:
-                rho *= 4.0
-            worst = min(worst, violation)
-            if violation == 0.0 and abs(last - f) < 1e-4:  # feasible, no longer improving
+                what = "maximize" if self.objective in MAXIMISED else "minimize"
+                print(f"improve ({what} {self.objective}, {k} start{'s' * (k > 1)}): "
+                      f"round {r + 1}  objective {abs(f[best]):.4f} of the start's  "
+                      f"worst violation {violation[best]:.2e}", flush=True)
+            rho = np.where(violation > 0.25 * worst, 4.0 * rho, rho)
+            worst = np.minimum(worst, violation)
+            if np.all((violation == 0.0) & (np.abs(last - f) < 1e-4)):  # feasible, settled
                 break
-            last = float(f)
-        fs, target, model = self.fs, self.target, self.model
-        achieved = model_speed_ratio(fs.to_params(self.start, y), target, model)
-        d_ratio_dy = jax.jacfwd(lambda v: model_speed_ratio(fs.to_params(self.start, v),
-                                                            target, model))(y)
-        return _result(fs, self.start, target, self.constraints, y, achieved,
-                       (k + 1) * self.inner_steps, self.scale, self.tolerance, throw,
-                       d_ratio_dy)
+            last = f
+        pick = lambda a: jax.tree.map(lambda v: v[best], a)  # noqa: E731
+        result = _result(self.fs, self.start, self.target, self.constraints, y[best],
+                         achieved[best], k * (r + 1) * self.inner_steps, self.scale,
+                         self.tolerance, throw, d_achieved[best],
+                         {n: float(v) for n, v in pick(values).items()})
+        return result
+
+
+def _best(f, violation) -> int:
+    """The start with the best objective among the feasible, else the least violation."""
+    feasible = violation == 0.0
+    if feasible.any():
+        return int(np.argmin(np.where(feasible, f, np.inf)))
+    return int(np.argmin(violation))
