@@ -330,20 +330,28 @@ class _Improver:
 
         if model == "dynamic":
             lagrangian = _forward_gradient(lagrangian)
-        opt = optax.lbfgs()
+            # each trial settles every target point, and the solver's error (rtol) puts a
+            # floor under the decrease a line search can see: fewer trials per step
+            opt = optax.lbfgs(linesearch=optax.scale_by_zoom_linesearch(
+                max_linesearch_steps=6, initial_guess_strategy="one"))
+        else:
+            opt = optax.lbfgs()
 
         def inner(y, caps, ref, lam, rho):
+            """L-BFGS for ``inner_steps`` steps, or until the gradient's norm is below
+            1e-6 (the objective is 1 at the start)."""
             fn = lambda v: lagrangian(v, caps, ref, lam, rho)  # noqa: E731
             value_and_grad = optax.value_and_grad_from_state(fn)
 
-            def step(_, carry):
-                y, state = carry
+            def step(carry):
+                i, y, state, _ = carry
                 value, grad = value_and_grad(y, state=state)
                 updates, state = opt.update(grad, state, y, value=value, grad=grad,
                                             value_fn=fn)
-                return optax.apply_updates(y, updates), state
+                return i + 1, optax.apply_updates(y, updates), state, jnp.linalg.norm(grad)
 
-            return jax.lax.fori_loop(0, inner_steps, step, (y, opt.init(y)))[0]
+            going = lambda c: (c[0] < inner_steps) & (c[3] > 1e-6)  # noqa: E731
+            return jax.lax.while_loop(going, step, (0, y, opt.init(y), jnp.inf))[1]
 
         def evaluate(y, caps, ref):
             """``parts`` and d(achieved)/dy (forward mode, for the tolerances)."""
