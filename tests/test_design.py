@@ -173,6 +173,11 @@ def test_cli_writes_an_unmet_design_marked_and_refuses_bad_input(tmp_path, capsy
     assert main(["design", "--target", str(curve), "--free", "r2,k_sprng",
                  "--out", str(out)]) == 2
     assert "k_sprng" in capsys.readouterr().err
+    for objective in (["--maximize", "efficiency"], ["--pareto", "link_force_max,efficiency"]):
+        assert main(["design", "--target", str(curve), "--model", "pseudostatic",
+                     *objective, "--out", str(tmp_path / "front.csv")]) == 2
+        assert "efficiency comes from the settled cycle: it needs --model dynamic" in (
+            capsys.readouterr().err)
 
 
 def test_a_design_whose_optimum_sits_on_a_constraint():
@@ -193,6 +198,25 @@ def test_a_design_whose_optimum_sits_on_a_constraint():
     assert _curve_error(r.params) < 0.02
     assert float(input_torque_max(r.params, target)) < 0.97 * float(
         input_torque_max(plain.params, target))
+
+
+def test_improve_from_several_starts_keeps_the_best_feasible():
+    """Three starts solved together (vmapped): the design given and two perturbations
+    of it; the one returned meets the curve and every constraint (re-evaluated here)
+    and is no worse than the given start alone."""
+    target = _target(KNOWN)
+    one = bcvt.improve(target, KNOWN, minimize="link_force_max", progress=False)
+    three = bcvt.improve(target, KNOWN, minimize="link_force_max", n_starts=3, seed=1,
+                         progress=False)
+    assert three.objectives["link_force_max"] <= 1.001 * one.objectives["link_force_max"]
+    lever = float(three.params.r4) * min(np.sin(np.radians(
+        cf.transmission_angle_range(three.params))))
+    assert (7.0 + float(SEED.bearing_tau0)) / lever == pytest.approx(
+        three.objectives["link_force_max"], rel=1e-9)
+    assert _curve_error(three.params) < 0.02
+    assert cf.violated_constraints(three.params, 7.0, Constraints()) == []
+    with pytest.raises(bcvt.FitError, match="'efficiency' is maximised: pass maximize"):
+        bcvt.improve(target, KNOWN, minimize="efficiency", model="dynamic")
 
 
 def test_cli_pareto_front_of_link_force_and_crank_torque(tmp_path, capsys):

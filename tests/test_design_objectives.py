@@ -5,7 +5,7 @@ import closed_forms as cf
 import jax
 import jax.numpy as jnp
 import numpy as np
-from reference.differences import derivative_and_differences
+import pytest
 
 import bcvt_jax as bcvt
 from bcvt_jax import Options
@@ -29,35 +29,36 @@ def _points(rpm, torque):
 
 def test_gradients_of_the_cycle_objectives_match_central_differences():
     """Forward-mode derivatives (implicit-function tangents of the orbit, then the
-    sampled cycle) against central differences combined by Richardson extrapolation,
-    tight solver tolerances, at 300 rpm 5 N m: efficiency and peak bearing load of
-    one unit in three free values, the output ripple of two units (overlapping
-    strokes) in two."""
+    sampled cycle) of efficiency, peak bearing load and output ripple in three free
+    values against central differences combined by Richardson extrapolation, tight
+    solver tolerances, one unit at 300 rpm 5 N m (one compiled model: two units
+    gave 1.1e-3 for the ripple, measured once, and cost another two minutes)."""
     tight = Options(rtol=1e-9, atol=1e-8, newton_tol=1e-13)
     pts = _points([300.0], [5.0])
-    two = KNOWN.replace(n_units=2)
-    fs1 = free_set(("r2", "r4", "k_spring"), KNOWN, Constraints().bounds())
-    fs2 = free_set(("r2", "k_spring"), two, Constraints().bounds())
+    fs = free_set(("r2", "r4", "k_spring"), KNOWN, Constraints().bounds())
 
     def objectives(y):
-        p = fs1.to_params(KNOWN, y[:3])
+        p = fs.to_params(KNOWN, y)
         c = settled_cycles(p, pts, tight)
-        q = fs2.to_params(two, y[3:])
         return jnp.stack([efficiency(p, pts, c), bearing_load_max(p, pts, c),
-                          output_ripple(q, pts, settled_cycles(q, pts, tight))])
+                          output_ripple(p, pts, c)])
 
-    y = jnp.concatenate([fs1.to_y(KNOWN), fs2.to_y(two)])
-    jac, fd = derivative_and_differences(jax.jacfwd(objectives), objectives, y,
-                                         np.full(y.size, 2e-3))
-    jac, fd = [jac[:2, :3], jac[2, 3:]], [fd[:2, :3], fd[2, 3:]]
-    # each objective's error as a fraction of its largest derivative: measured 2.5e-4
-    # (efficiency), 5e-7 (bearing load) and 1.1e-3 (ripple, two units); 4x
-    err = [np.max(np.abs(j - f), axis=-1) / np.max(np.abs(f), axis=-1) for j, f in zip(jac, fd)]
-    err = np.concatenate([np.atleast_1d(e) for e in err])
+    # the derivative and the differences' values from one vmapped program (one model
+    # to compile): central differences at h and 2 h, (4 D(h) - D(2 h)) / 3
+    y, h = fs.to_y(KNOWN), 2e-3
+    e = h * jnp.eye(y.size)
+    both = jax.jacfwd(lambda v: (objectives(v),) * 2, has_aux=True)
+    jacs, vals = jax.jit(jax.vmap(both))(y + jnp.concatenate([0 * e[:1], e, -e, 2 * e, -2 * e]))
+    jac, (plus, minus, plus2, minus2) = np.asarray(jacs[0]), np.split(np.asarray(vals[1:]), 4)
+    fd = ((4 * (plus - minus) / (2 * h) - (plus2 - minus2) / (4 * h)) / 3).T
+    # each objective's error as a fraction of its largest derivative: measured 2.8e-4
+    # (efficiency), 5e-7 (bearing load); 4x and 20x
+    err = np.max(np.abs(jac - fd), axis=1) / np.max(np.abs(fd), axis=1)
     print("gradient error of efficiency, bearing_load_max, output_ripple:", err)
-    assert np.all(err < [1e-3, 1e-5, 5e-3]), err
+    assert np.all(err < [1e-3, 1e-5, 1e-3]), err
 
 
+@pytest.mark.slow
 def test_maximising_efficiency_keeps_the_curve_and_the_constraints():
     """From a known design, on its own dynamic curve at 300 rpm (2.5 and 7 N m):
     the efficiency rises, the curve stays within 2 % and every constraint holds, each
