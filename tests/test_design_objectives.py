@@ -51,11 +51,12 @@ def test_gradients_of_the_cycle_objectives_match_central_differences():
     jacs, vals = jax.jit(jax.vmap(both))(y + jnp.concatenate([0 * e[:1], e, -e, 2 * e, -2 * e]))
     jac, (plus, minus, plus2, minus2) = np.asarray(jacs[0]), np.split(np.asarray(vals[1:]), 4)
     fd = ((4 * (plus - minus) / (2 * h) - (plus2 - minus2) / (4 * h)) / 3).T
-    # each objective's error as a fraction of its largest derivative: measured 2.8e-4
-    # (efficiency), 5e-7 (bearing load); 4x and 20x
+    # each objective's error as a fraction of its largest derivative: measured 7.0e-4
+    # (efficiency; 2.5e-4 evaluated point by point, unvmapped), 8.5e-7 (bearing load)
+    # and 3.0e-6 (ripple); 3x, 10x, 30x
     err = np.max(np.abs(jac - fd), axis=1) / np.max(np.abs(fd), axis=1)
     print("gradient error of efficiency, bearing_load_max, output_ripple:", err)
-    assert np.all(err < [1e-3, 1e-5, 1e-3]), err
+    assert np.all(err < [2e-3, 1e-5, 1e-4]), err
 
 
 @pytest.mark.slow
