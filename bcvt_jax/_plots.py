@@ -135,7 +135,7 @@ def pareto_figure(front, names):
     for j, k in enumerate(picks):
         p = front[k].params
         draw_linkage(ax1, p, np.degrees(float(rocker_extremes(p).th2_bottom)), color=f"C{j + 1}",
-                     label=f"design {k}: {names[0]} {a[k]:.3g}, {names[1]} {b[k]:.3g}")
+                     label=f"design {k}: {names[0]} {a[k]:.4g}, {names[1]} {b[k]:.4g}")
     ax1.set_title("linkages at their bottom toggle", fontsize=9)
     ax1.legend(fontsize=7)
     fig.tight_layout()
