@@ -74,7 +74,7 @@ def test_maximising_efficiency_keeps_the_curve_and_the_constraints():
     eff = [float(jnp.sum(s.output_power) / jnp.sum(s.input_power)) for s in sims]
     print(f"efficiency {eff[0]:.6f} -> {eff[1]:.6f}")
     assert abs(eff[1] - r.objectives["efficiency"]) < 1e-6
-    assert eff[1] > eff[0] + 1e-5  # measured +4.7e-5 (see the README: bearing drag dominates)
+    assert eff[1] > eff[0] + 1e-5  # measured +4.0e-5 (see the README: bearing drag dominates)
     want = np.asarray(target.speed_ratio)
     miss = np.sqrt(np.mean((np.asarray(sims[1].speed_ratio) - want) ** 2)) / np.ptp(want)
     assert miss < 0.02
