@@ -1,0 +1,81 @@
+"""Objectives from the dynamic model's settled cycle: efficiency, bearing load and
+output ripple, their forward-mode gradients, and a design that raises efficiency."""
+
+import closed_forms as cf
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import bcvt_jax as bcvt
+from bcvt_jax import Options
+from bcvt_jax._optimise.design import Constraints, Target, model_speed_ratio
+from bcvt_jax._optimise.freeparams import free_set
+from bcvt_jax._optimise.objectives import (
+    bearing_load_max,
+    efficiency,
+    output_ripple,
+    settled_cycles,
+)
+
+SEED = bcvt.Params()
+KNOWN = SEED.replace(r2=0.032 * 1.2, k_spring=24.07 * 1.3)
+
+
+def _points(rpm, torque):
+    return Target(rpm=jnp.asarray(rpm, float), brake_torque=jnp.asarray(torque, float),
+                  speed_ratio=jnp.zeros(len(rpm)))
+
+
+def test_gradients_of_the_cycle_objectives_match_central_differences():
+    """Forward-mode derivatives (implicit-function tangents of the orbit, then the
+    sampled cycle) of efficiency, peak bearing load and output ripple in three free
+    values against central differences combined by Richardson extrapolation, tight
+    solver tolerances, one unit at 300 rpm 5 N m (one compiled model: two units
+    gave 1.1e-3 for the ripple, measured once, and cost another two minutes)."""
+    tight = Options(rtol=1e-9, atol=1e-8, newton_tol=1e-13)
+    pts = _points([300.0], [5.0])
+    fs = free_set(("r2", "r4", "k_spring"), KNOWN, Constraints().bounds())
+
+    def objectives(y):
+        p = fs.to_params(KNOWN, y)
+        c = settled_cycles(p, pts, tight)
+        return jnp.stack([efficiency(p, pts, c), bearing_load_max(p, pts, c),
+                          output_ripple(p, pts, c)])
+
+    # the derivative and the differences' values from one vmapped program (one model
+    # to compile): central differences at h and 2 h, (4 D(h) - D(2 h)) / 3
+    y, h = fs.to_y(KNOWN), 2e-3
+    e = h * jnp.eye(y.size)
+    both = jax.jacfwd(lambda v: (objectives(v),) * 2, has_aux=True)
+    jacs, vals = jax.jit(jax.vmap(both))(y + jnp.concatenate([0 * e[:1], e, -e, 2 * e, -2 * e]))
+    jac, (plus, minus, plus2, minus2) = np.asarray(jacs[0]), np.split(np.asarray(vals[1:]), 4)
+    fd = ((4 * (plus - minus) / (2 * h) - (plus2 - minus2) / (4 * h)) / 3).T
+    # each objective's error as a fraction of its largest derivative: measured 7.0e-4
+    # (efficiency; 2.5e-4 evaluated point by point, unvmapped), 8.5e-7 (bearing load)
+    # and 3.0e-6 (ripple); 3x, 10x, 30x
+    err = np.max(np.abs(jac - fd), axis=1) / np.max(np.abs(fd), axis=1)
+    print("gradient error of efficiency, bearing_load_max, output_ripple:", err)
+    assert np.all(err < [2e-3, 1e-5, 1e-4]), err
+
+
+@pytest.mark.slow
+def test_maximising_efficiency_keeps_the_curve_and_the_constraints():
+    """From a known design, on its own dynamic curve at 300 rpm (2.5 and 7 N m):
+    the efficiency rises, the curve stays within 2 % and every constraint holds, each
+    re-evaluated outside the optimiser (bcvt.simulate's settled cycles, the closed
+    forms of tests/closed_forms.py)."""
+    pts = _points([300.0, 300.0], [2.5, 7.0])
+    target = Target(rpm=pts.rpm, brake_torque=pts.brake_torque,
+                    speed_ratio=model_speed_ratio(KNOWN, pts))
+    r = bcvt.improve(target, KNOWN, maximize="efficiency", free=("r2", "r4", "k_spring"),
+                     model="dynamic", rounds=3, inner_steps=10, progress=False)
+    sims = [bcvt.simulate(p, pts.rpm, pts.brake_torque, duration=0.2) for p in (KNOWN, r.params)]
+    eff = [float(jnp.sum(s.output_power) / jnp.sum(s.input_power)) for s in sims]
+    print(f"efficiency {eff[0]:.6f} -> {eff[1]:.6f}")
+    assert abs(eff[1] - r.objectives["efficiency"]) < 1e-6
+    assert eff[1] > eff[0] + 1e-5  # measured +4.0e-5 (see the README: bearing drag dominates)
+    want = np.asarray(target.speed_ratio)
+    miss = np.sqrt(np.mean((np.asarray(sims[1].speed_ratio) - want) ** 2)) / np.ptp(want)
+    assert miss < 0.02
+    assert cf.violated_constraints(r.params, 7.0, Constraints()) == []
