@@ -152,6 +152,8 @@ class _Follower:
 
     def evaluate(self, x, lam):
         rpm, torque = self.point(lam)
+        if not (rpm > 0 and torque >= 0):  # outside the model's operating points
+            return (None,) * 4, False
         (y, jac, dlam, adv), result = _call(_step, self.params, rpm, torque, (x,), self.opts,
                                             "continuation", throw=False,
                                             revolutions=self.m, along=self.along)
@@ -165,9 +167,10 @@ class _Follower:
         t = np.linalg.svd(a)[2][-1]
         return t if previous is None or t @ previous >= 0 else -t
 
-    def correct(self, z_pred, t, sx):
+    def correct(self, z_pred, t, sx, reach):
         """Newton's method for the orbit nearest ``z_pred`` across ``t``: (z,
-        evaluation, iterations) or None."""
+        evaluation, iterations), or None where it fails or lands further than
+        ``reach`` from ``z_pred`` (it jumped: the step is too long)."""
         z = z_pred.copy()
         n = z.size - 1
         for k in range(1, 8):
@@ -177,7 +180,7 @@ class _Follower:
                 return None
             f = (y - x) / sx
             if np.max(np.abs(f)) < self.tol:
-                return z, (y, jac, dlam, adv), k
+                return (z, (y, jac, dlam, adv), k) if np.linalg.norm(z - z_pred) <= reach else None
             a = np.vstack([np.column_stack([(jac - np.eye(n)) * sx[None, :] / sx[:, None],
                                             dlam * self.s_lam / sx]), t])
             dz = np.linalg.solve(a, -np.append(f, t @ (z - z_pred)))
@@ -203,7 +206,7 @@ class _Follower:
                 break
             d = lo + (hi - lo) * g_lo / (g_lo - g_hi)
             d = min(max(d, lo + 0.05 * (hi - lo)), hi - 0.05 * (hi - lo))
-            found = self.correct(z + d * t, t, sx)
+            found = self.correct(z + d * t, t, sx, d)
             if found is None:
                 break
             q = (found[0], found[1][1], found[1][3])
@@ -231,7 +234,7 @@ class _Follower:
         points = [(z * np.append(sx, self.s_lam), jac, adv)]
         ds, ended = self.ds0, f"{self.max_points} points reached"
         while len(points) < self.max_points:
-            found = self.correct(z + ds * t, t, sx)
+            found = self.correct(z + ds * t, t, sx, ds)
             turned = False
             if found is not None:
                 z1, (y, jac1, dlam1, adv1), iters = found

@@ -5,6 +5,7 @@ seed's own unloaded curve against point-by-point solves."""
 import numpy as np
 import pytest
 from reference.hard_switching import simulate_hard
+from reference.settled import settled_table
 
 from bcvt_jax import Params, continue_orbits, simulate
 from bcvt_jax._cli import main
@@ -99,3 +100,17 @@ def test_the_command_writes_the_branch_and_its_folds(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["bcvt: error: give a range (START:END) to exactly one of --rpm and "
                    "--torque"]
+
+
+def test_along_the_brake_torque_through_the_reference_points():
+    """Continued along the brake torque at 400 rpm, 0 to 7 N m: one stable branch, and at
+    2.5, 5 and 7 N m its orbits agree with the event-driven reference's settled table
+    within the clutch smoothing's 0.2 %."""
+    c = continue_orbits(Params(), 400.0, (0.0, 7.0), along="brake_torque", progress=False)
+    assert c.bifurcations == [] and bool(np.all(c.branches[0].stable))
+    table = settled_table()
+    for torque in (2.5, 5.0, 7.0):
+        (o,) = c.orbits_at(torque)
+        hard = table[(1, 400.0, torque)]["speed_ratio"]
+        print(torque, o["speed_ratio"], hard)
+        np.testing.assert_allclose(o["speed_ratio"], hard, rtol=2e-3)
