@@ -160,11 +160,13 @@ class _Follower:
         ok = not bool(np.asarray(failed(result))) and np.all(np.isfinite(jac))
         return (np.asarray(y), np.asarray(jac), np.asarray(dlam), float(adv)), ok
 
+    def scaled(self, jac, dlam, sx):
+        """``[map_x - I, map_lambda]`` in the scaled variables: (n, n + 1)."""
+        eye = np.eye(jac.shape[0])
+        return np.column_stack([(jac - eye) * sx[None, :] / sx[:, None], dlam * self.s_lam / sx])
+
     def tangent(self, jac, dlam, sx, previous):
-        n = jac.shape[0]
-        a = np.column_stack([(jac - np.eye(n)) * sx[None, :] / sx[:, None],
-                             dlam * self.s_lam / sx])
-        t = np.linalg.svd(a)[2][-1]
+        t = np.linalg.svd(self.scaled(jac, dlam, sx))[2][-1]
         return t if previous is None or t @ previous >= 0 else -t
 
     def correct(self, z_pred, t, sx, reach):
@@ -181,8 +183,7 @@ class _Follower:
             f = (y - x) / sx
             if np.max(np.abs(f)) < self.tol:
                 return (z, (y, jac, dlam, adv), k) if np.linalg.norm(z - z_pred) <= reach else None
-            a = np.vstack([np.column_stack([(jac - np.eye(n)) * sx[None, :] / sx[:, None],
-                                            dlam * self.s_lam / sx]), t])
+            a = np.vstack([self.scaled(jac, dlam, sx), t])
             dz = np.linalg.solve(a, -np.append(f, t @ (z - z_pred)))
             if not np.all(np.isfinite(dz)):
                 return None
