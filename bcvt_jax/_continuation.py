@@ -82,11 +82,14 @@ class Branch:
     brake_torque: np.ndarray
     speed_ratio: np.ndarray
     multiplier: np.ndarray
-    stable: np.ndarray
     x: np.ndarray
     fold_test: np.ndarray
     flip_test: np.ndarray
     ended: str
+
+    @property
+    def stable(self) -> np.ndarray:
+        return self.multiplier < 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -319,17 +322,14 @@ def _tests(jac):
 def _branch(follower, m, points, ended) -> Branch:
     n = points[0][0].size - 1
     z = np.array([q[0] for q in points])
-    jac = np.array([q[1] for q in points])
-    eye = np.eye(n)
+    tests = np.array([_tests(q[1]) for q in points])
     lam = z[:, n]
     rpm, torque = follower.point(lam)
     return Branch(period=m, rpm=np.broadcast_to(rpm, lam.shape).astype(float),
                   brake_torque=np.broadcast_to(torque, lam.shape).astype(float),
                   speed_ratio=np.array([q[2] for q in points]) / (2 * np.pi * m),
-                  multiplier=np.max(np.abs(np.linalg.eigvals(jac)), axis=-1),
-                  stable=np.max(np.abs(np.linalg.eigvals(jac)), axis=-1) < 1.0, x=z[:, :n],
-                  fold_test=np.linalg.det(jac - eye), flip_test=np.linalg.det(jac + eye),
-                  ended=ended)
+                  multiplier=tests[:, 2] + 1.0, x=z[:, :n], fold_test=tests[:, 0],
+                  flip_test=tests[:, 1], ended=ended)
 
 
 def _events(b: Branch, index: int, along: str) -> list[Bifurcation]:

@@ -343,6 +343,14 @@ def bearing_loads(p: Params, tr: Trace):
     return norm(load_o2), norm(load_o4), norm(load_o2 + load_o4)
 
 
+def cycle_powers(drive, cyc: Trace):
+    """Mean power into the crank (all throws) and into the load over a sampled cycle
+    ``cyc`` (last sample = first + one period, dropped) [W]."""
+    w2 = drive.crank(cyc.t[:-1])[1]
+    return (jnp.mean(jnp.sum(cyc.input_torque[:-1], axis=-1) * w2),
+            jnp.mean(cyc.brake_torque[:-1] * cyc.wo[:-1]))
+
+
 def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
     T = period(drive)
     ts = jnp.linspace(0.0, duration, n_samples)
@@ -362,9 +370,7 @@ def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
     eng = engagement(p, cyc)
     o2, o4, casing = bearing_loads(p, cyc)
     total_in = jnp.sum(cyc.input_torque[:-1], axis=-1)
-    w2 = drive.crank(cyc.t[:-1])[1]
-    power_in = jnp.mean(total_in * w2)
-    power_out = jnp.mean(cyc.brake_torque[:-1] * cyc.wo[:-1])
+    power_in, power_out = cycle_powers(drive, cyc)
     lo, hi = base_stops(p)
     gap = jnp.min(jnp.minimum(cyc.ths[:-1] - lo, hi - cyc.ths[:-1]), axis=-1)
     out.update(

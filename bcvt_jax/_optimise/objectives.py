@@ -39,7 +39,7 @@ from .._model.dynamics import to_state
 from .._model.kinematics import fourbar
 from .._model.params import Params
 from .._model.pseudostatic import torque_demand
-from .._simulate import bearing_loads
+from .._simulate import bearing_loads, cycle_powers
 from .._solve.orbit import orbit_forward
 from .._solve.solve import Options, operating_point, period, run
 from .design import (
@@ -110,13 +110,12 @@ def settled_cycles(p: Params, target: Target, options: Options = Options()) -> C
         tc = jnp.linspace(0.0, orb.revolutions * period(drive), CYCLE_SAMPLES + 1)
         cyc, result = run(q, drive, to_state(q, drive, orb.x, 0.0), tc, options,
                           forward_mode=True)
-        w2 = drive.crank(cyc.t[:-1])[1]
         wo = cyc.wo[:-1]
         o2, o4, _ = bearing_loads(q, cyc)
+        power_in, power_out = cycle_powers(drive, cyc)
         out = Cycles(
             speed_ratio=cyc.tho[-1] / (2 * jnp.pi * orb.revolutions),
-            input_power=jnp.mean(jnp.sum(cyc.input_torque[:-1], axis=-1) * w2),
-            output_power=jnp.mean(cyc.brake_torque[:-1] * wo),
+            input_power=power_in, output_power=power_out,
             bearing_load=jnp.maximum(jnp.max(o2), jnp.max(o4)),
             output_ripple=(jnp.max(wo) - jnp.min(wo)) / jnp.mean(wo),
         )
