@@ -40,6 +40,21 @@ event). The velocities are
 continuous through every switch (engagement at equal speeds, no impacts), so no
 energy is lost in the clutches: the energy balance of :meth:`HardResult.energy`
 closes to the integration tolerance.
+
+Motor (optional, ``simulate_hard(..., motor={"duty": d})``). The crank angle
+and speed become states, driven by a DC motor through rigid, massless links:
+``J_c dw2/dt = T_m - T_in`` with ``J_c = motor_rotor_inertia + crank_inertia``
+and the crank torque the clevises need, ``T_in = sum_i k24_i T_spring_i``
+(``k24_i = d th4k / d th2`` at unit ``i``'s crank angle; the spring torque
+includes the backstop, the base's torque acts on the housing from ground and
+does not enter). The motor is ideal with friction: ``i = (V - k w2) / R``
+[A], clipped to ``+-motor_current_limit`` when that is > 0, ``V = d
+motor_voltage`` (PWM duty ``d``), shaft torque ``T_m = k i - T_f`` with
+``T_f = k motor_no_load_current``; ``k`` and ``R`` are fitted to the
+full-voltage torque-speed line (:func:`motor_constants`). The spring torques
+depend on states and velocities only, so the crank acceleration is explicit in
+every clutch mode and the mode logic is the prescribed crank's. The crank
+must keep turning forward (the run stops with an error if ``w2`` reaches 0).
 """
 
 from __future__ import annotations
@@ -88,6 +103,12 @@ class EnergyBalance:
     the dissipation in the load (``brake``: brake, viscous and fan), bearing and
     spring damping plus the change in stored energy (spring potential + kinetic
     energy of housings and output).
+
+    With a motor (``motor`` true) the energy supplied is ``electrical``, the
+    energy in at the motor's terminals (``V i``; the terminal voltage ``R i + k
+    w2`` while the current limit holds); it equals ``copper`` (``R i**2``),
+    ``friction`` (``T_f w2``), ``crank_kinetic`` (the change of ``J_c w2**2 /
+    2``) and ``crank_work``. Without a motor these four are 0.
     """
 
     crank_work: float
@@ -95,22 +116,95 @@ class EnergyBalance:
     bearing: float
     damping: float
     stored_change: float
+    electrical: float = 0.0
+    copper: float = 0.0
+    friction: float = 0.0
+    crank_kinetic: float = 0.0
+    motor: bool = False
+
+    @property
+    def supplied(self) -> float:
+        """Energy put in [J]: ``electrical`` less the motor's losses and the crank's
+        kinetic energy with a motor, else ``crank_work``."""
+        if self.motor:
+            return self.electrical - (self.copper + self.friction + self.crank_kinetic)
+        return self.crank_work
 
     @property
     def residual(self) -> float:
-        return self.crank_work - (self.brake + self.bearing + self.damping + self.stored_change)
+        return self.supplied - (self.brake + self.bearing + self.damping + self.stored_change)
 
     @property
     def relative_residual(self) -> float:
-        return self.residual / max(abs(self.crank_work), 1e-300)
+        """``residual`` over the energy put in (``electrical`` with a motor)."""
+        scale = self.electrical if self.motor else self.crank_work
+        return self.residual / max(abs(scale), 1e-300)
+
+
+@dataclasses.dataclass(frozen=True)
+class CrankAverages:
+    """Means over whole crank revolutions from ``t0`` to ``t1`` [s].
+
+    ``rpm``: mean crank speed [rev/min]; ``speed_ratio``: output over crank
+    advance; ``crank_power``: mean power into the springs through the clevises
+    [W] (over the mean crank speed: the mean crank torque of a steady crank);
+    ``current`` [A] and ``electrical_power`` [W]: the motor's means (NaN
+    without a motor).
+    """
+
+    t0: float
+    t1: float
+    rpm: float
+    speed_ratio: float
+    crank_power: float
+    current: float
+    electrical_power: float
+
+
+@dataclasses.dataclass(frozen=True)
+class MotorConstants:
+    """The ideal DC motor fitted to a torque-speed line.
+
+    ``k`` torque constant [N m/A], ``R`` resistance [ohm], ``T_f`` friction
+    torque [N m] (``k`` times the no-load current).
+    """
+
+    k: float
+    R: float
+    T_f: float
+
+
+def motor_constants(params: dict) -> MotorConstants:
+    """Torque constant, resistance and friction of the ideal DC motor in ``params``.
+
+    ``motor_stall_torque`` ``Ts`` [N m] and ``motor_no_load_speed`` ``wnl``
+    [rad/s] are the full-voltage (``motor_voltage`` ``V`` [V]) torque-speed line,
+    ``motor_no_load_current`` ``i0`` [A] the internal friction ``T_f = k i0``. With
+    ``i = (V - k w) / R`` and ``T_m = k i - T_f``, ``T_m(0) = Ts`` and ``T_m(wnl) =
+    0`` give ``R = (V - k wnl) / i0`` and ``wnl i0 k**2 + Ts wnl k - Ts V = 0``, whose
+    positive root is ``k`` (defaults: 12 V, 4.97 N m, 2045 rpm, 2.1 A).
+    """
+    V = float(params.get("motor_voltage", 12.0))
+    Ts = float(params.get("motor_stall_torque", 4.97))
+    wnl = float(params.get("motor_no_load_speed", 214.15189))
+    i0 = float(params.get("motor_no_load_current", 2.1))
+    if min(V, Ts, wnl, i0) <= 0.0:
+        raise ValueError("the reference's motor needs positive voltage, stall torque, "
+                         "no-load speed and no-load current")
+    b = Ts * wnl
+    k = 2.0 * Ts * V / (b + math.sqrt(b * b + 4.0 * wnl * i0 * Ts * V))  # no cancellation
+    return MotorConstants(k=k, R=(V - k * wnl) / i0, T_f=k * i0)
 
 
 class _Model:
     """Parameters and the mode-wise equations; state
-    ``y = [ths (n), ws (n), tho, wo, crank_work, brake, bearing, damping]``."""
+    ``y = [ths (n), ws (n), tho, wo, crank_work, brake, bearing, damping]``, with a
+    motor followed by ``[th2, w2, charge, electrical, copper, friction]`` (crank
+    angle of unit 0 [rad] and speed [rad/s], the integrals of the current [C] and
+    of the powers [J] of :class:`EnergyBalance`)."""
 
     def __init__(self, params: dict, rpm: float, brake_torque: float, n_units: int,
-                 ripple: float = 0.0):
+                 ripple: float = 0.0, motor: dict | None = None):
         f = {k: float(params[k]) for k in (
             "r1", "r2", "r3", "r4", "J_sprag", "J_out", "k_spring", "c_spring",
             "bearing_tau0", "bearing_tau_sat", "bearing_w_sat")}
@@ -140,6 +234,20 @@ class _Model:
         self.n = int(n_units)
         self.w2 = float(rpm) * 2.0 * math.pi / 60.0
         self.phase = 2.0 * math.pi * np.arange(self.n) / self.n
+        self.motor = motor is not None
+        self.m = 2 * self.n + 6  # index of th2 in the state (with a motor)
+        self.size = self.m + (6 if self.motor else 0)
+        if self.motor:
+            duty = float(motor["duty"])
+            if not 0.0 <= duty <= 1.0 or self.w2 <= 0.0 or self.ripple != 0.0:
+                raise ValueError("the reference's motor needs 0 <= duty <= 1, a positive "
+                                 "starting crank speed and no prescribed ripple")
+            c = motor_constants(params)
+            self.k_m, self.R, self.T_f = c.k, c.R, c.T_f
+            self.V = duty * float(params.get("motor_voltage", 12.0))
+            self.i_lim = float(params.get("motor_current_limit", 0.0))
+            self.J_c = (float(params.get("motor_rotor_inertia", 1.774e-4))
+                        + float(params.get("crank_inertia", 2.0e-3)))
         self.capacity = self.brake + self.tau0  # static holding torque of the output
         if self.base_k != 0.0:
             clearance = float(params.get("base_clearance", 0.3))
@@ -181,15 +289,25 @@ class _Model:
                          epsrel=1e-12, limit=200)[0] for x in np.atleast_1d(ths))
 
     # --- kinematics (circle intersection, velocity by projection on the coupler) ---
-    def crank(self, t):
-        """Crank angle of unit 0 [rad] and crank speed [rad/s]: ``w2 (1 + ripple cos(w2 t))``."""
+    def crank(self, t, y=None):
+        """Crank angle of unit 0 [rad] and crank speed [rad/s] at time ``t``, state ``y``:
+        the motor's states, or prescribed, ``w2 (1 + ripple cos(w2 t))``."""
+        if self.motor:
+            return y[self.m], y[self.m + 1]
         return (self.w2 * t + self.ripple * np.sin(self.w2 * t),
                 self.w2 * (1.0 + self.ripple * np.cos(self.w2 * t)))
 
-    def clevis(self, t: float):
+    def linkage(self, t, y=None):
+        """Rigid rocker angle th4k [rad] and ratio ``k24 = d th4k / d th2`` of every
+        unit, and the crank speed w2 [rad/s]."""
+        th2_0, w2 = self.crank(t, y)
+        th4, k24 = self._clevis_at(th2_0 + self.phase, 1.0)
+        return th4, k24, w2
+
+    def clevis(self, t, y=None):
         """Rigid rocker angle th4k [rad] and speed w4k [rad/s] of every unit."""
-        th2_0, w2 = self.crank(t)
-        return self._clevis_at(th2_0 + self.phase, w2)
+        th4, k24, w2 = self.linkage(t, y)
+        return th4, k24 * w2
 
     def _clevis_at(self, th2, w2):
         """Rocker angle [rad] and speed [rad/s] at crank angles ``th2``, speed ``w2``."""
@@ -259,12 +377,19 @@ class _Model:
         """Bearing drag magnitude [N m] at speed ``w``."""
         return self.tau0 + (self.tau_sat - self.tau0) * min(abs(w) / self.w_sat, 1.0)
 
+    def current(self, w2):
+        """Motor current [A] at crank speed ``w2`` [rad/s], within the limit if any."""
+        i = (self.V - self.k_m * w2) / self.R
+        return np.clip(i, -self.i_lim, self.i_lim) if self.i_lim > 0.0 else i
+
     # --- mode equations ---
     def forces(self, t, y, mode: Mode):
         """Torques on the housings (spring and base), clevis state, output
-        acceleration, clutch torques and the spring torques alone."""
+        acceleration, clutch torques, the spring torques alone and the crank
+        torque they need ``sum k24 T_spring`` [N m]."""
         n = self.n
-        th4, w4 = self.clevis(t)
+        th4, k24, w2 = self.linkage(t, y)
+        w4 = k24 * w2
         spring = self.elastic(th4 - y[:n]) + self.c * (w4 - y[n:2 * n])
         T = spring + self.base(y[:n])
         L = np.asarray(mode.locked)
@@ -274,11 +399,11 @@ class _Model:
             a = (T[L].sum() - self.load(y[2 * n + 1]) - self.tau(y[2 * n + 1])) / (
                 self.J_o + L.sum() * self.J_s)
         Tc = np.where(L, T - self.J_s * a, 0.0)
-        return T, th4, w4, a, Tc, spring
+        return T, th4, w4, a, Tc, spring, float(np.dot(k24, spring))
 
     def rhs(self, t, y, mode: Mode):
         n = self.n
-        T, _, w4, a, _, spring = self.forces(t, y, mode)
+        T, _, w4, a, _, spring, T_in = self.forces(t, y, mode)
         ws, wo = y[n:2 * n], y[2 * n + 1]
         dy = np.empty_like(y)
         dy[:n] = ws
@@ -289,12 +414,21 @@ class _Model:
         dy[2 * n + 3] = self.load(wo) * wo
         dy[2 * n + 4] = self.tau(wo) * wo
         dy[2 * n + 5] = self.c * np.dot(w4 - ws, w4 - ws)
+        if self.motor:
+            m, w2 = self.m, y[self.m + 1]
+            i = self.current(w2)
+            dy[m] = w2
+            dy[m + 1] = (self.k_m * i - self.T_f - T_in) / self.J_c
+            dy[m + 2] = i
+            dy[m + 3] = (self.R * i + self.k_m * w2) * i  # V i unless limited
+            dy[m + 4] = self.R * i * i
+            dy[m + 5] = self.T_f * w2
         return dy
 
     def stored(self, t, y) -> float:
         """Spring and base potential plus kinetic energy [J]."""
         n = self.n
-        th4, _ = self.clevis(t)
+        th4, _ = self.clevis(t, y)
         return float(self.elastic_energy(th4 - y[:n]) + self.base_energy(y[:n])
                      + 0.5 * self.J_s * np.sum(y[n:2 * n] ** 2)
                      + 0.5 * self.J_o * y[2 * n + 1] ** 2)
@@ -326,11 +460,22 @@ class _Model:
             if abs(above) < 1e-9 * self.w_sat:  # started on it
                 above = self.forces(t, y, mode)[3]  # about to be on this side
             add(lambda t, y: y[2 * n + 1] - self.w_sat, -1 if above > 0 else 1, ("kink", -1))
+        if self.motor:
+            m = self.m
+            add(lambda t, y: y[m + 1], -1, ("crank_stop", -1))
+            if self.i_lim > 0.0:  # the corners of the clipped current, as the bearing's
+                for w_c in ((self.V - self.i_lim * self.R) / self.k_m,
+                            (self.V + self.i_lim * self.R) / self.k_m):
+                    above = y[m + 1] - w_c
+                    if abs(above) < 1e-9 * abs(w_c):
+                        above = self.rhs(t, y, mode)[m + 1]
+                    add(lambda t, y, w_c=w_c: y[m + 1] - w_c, -1 if above > 0 else 1,
+                        ("kink", -1))
         return evs, kinds
 
     def consistent(self, t, y, mode: Mode, candidates) -> bool:
         """Clutch torques >= 0, free candidates not overtaking, output law obeyed."""
-        T, _, _, a, Tc, _ = self.forces(t, y, mode)
+        T, _, _, a, Tc, _, _ = self.forces(t, y, mode)
         for i in candidates:
             if mode.locked[i] and Tc[i] < -_TOL_TORQUE:
                 return False
@@ -382,8 +527,11 @@ class HardResult:
         t: times [s], shape (m,).
         ths, ws: housing angles [rad] and speeds [rad/s], shape (m, n_units).
         tho, wo: output angle [rad] and speed [rad/s], shape (m,).
+        th2, w2: crank angle of unit 0 [rad] and crank speed [rad/s], shape (m,)
+            (the motor's states, or the prescribed motion).
         switches: mode switches in time order (:class:`Switch`).
-        rpm, n_units: the operating point.
+        rpm, n_units: the operating point (with a motor ``rpm`` is the starting
+            crank speed).
     """
 
     t: np.ndarray
@@ -391,6 +539,8 @@ class HardResult:
     ws: np.ndarray
     tho: np.ndarray
     wo: np.ndarray
+    th2: np.ndarray
+    w2: np.ndarray
     switches: list[Switch]
     rpm: float
     n_units: int
@@ -408,12 +558,47 @@ class HardResult:
 
     def crank_angle(self, t: float) -> float:
         """Crank angle of unit 0 [rad]."""
-        return float(self._model.crank(t)[0])
+        return float(self._model.crank(t, self.state_at(t))[0])
 
     @property
     def period(self) -> float:
-        """One crank revolution [s]."""
+        """One crank revolution at ``rpm`` [s] (with a motor: at the starting speed)."""
         return 60.0 / self.rpm
+
+    def crank_revolution_times(self) -> np.ndarray:
+        """Times [s] at which unit 0's crank angle passes 0, 2 pi, 4 pi, ... (from
+        ``t = 0``, crank angle 0), found on the dense output (the crank turns forward)."""
+        from scipy.optimize import brentq
+
+        t_end = self._segments[-1][1]
+        th2_end = self.crank_angle(t_end)
+        times = [self._segments[0][0]]
+        for k in range(1, int(math.floor(th2_end / (2.0 * math.pi) + 1e-9)) + 1):
+            target = 2.0 * math.pi * k
+            if th2_end <= target:  # the last turn ends at t_end (rounding)
+                times.append(t_end)
+            else:
+                times.append(brentq(lambda s: self.crank_angle(s) - target, times[-1], t_end,
+                                    xtol=1e-14, rtol=4 * np.finfo(float).eps))
+        return np.asarray(times)
+
+    def revolution_averages(self, k: int) -> CrankAverages:
+        """Means over the last ``k`` whole crank revolutions (:class:`CrankAverages`)."""
+        times = self.crank_revolution_times()
+        if not 1 <= k < len(times):
+            raise ValueError(f"{k} revolutions asked for, {len(times) - 1} in the run")
+        t0, t1 = float(times[-k - 1]), float(times[-1])
+        y0, y1 = self.state_at(t0), self.state_at(t1)
+        dt, d = t1 - t0, y1 - y0
+        advance = self.crank_angle(t1) - self.crank_angle(t0)
+        model = self._model
+        m = model.m
+        return CrankAverages(
+            t0=t0, t1=t1, rpm=advance / dt * 60.0 / (2.0 * math.pi),
+            speed_ratio=float(d[2 * self.n_units]) / advance,
+            crank_power=float(d[2 * self.n_units + 2]) / dt,
+            current=float(d[m + 2]) / dt if model.motor else math.nan,
+            electrical_power=float(d[m + 3]) / dt if model.motor else math.nan)
 
     def speed_ratio(self, t0: float, t1: float) -> float:
         """Output rotation over crank rotation between ``t0`` and ``t1``."""
@@ -422,19 +607,24 @@ class HardResult:
 
     def cycle_speed_ratios(self) -> np.ndarray:
         """Speed ratio of each whole crank revolution from t = 0."""
-        m = int(math.floor(self._segments[-1][1] / self.period + 1e-9))
-        tho = np.array([self.output_angle(k * self.period) for k in range(m + 1)])
+        tho = np.array([self.output_angle(s) for s in self.crank_revolution_times()])
         return np.diff(tho) / (2.0 * math.pi)
 
     def energy(self, t0: float, t1: float) -> EnergyBalance:
         """Energy flows between ``t0`` and ``t1`` (see :class:`EnergyBalance`)."""
-        n = self.n_units
+        n, model = self.n_units, self._model
         y0, y1 = self.state_at(t0), self.state_at(t1)
         d = y1 - y0
+        motor = {}
+        if model.motor:
+            m = model.m
+            motor = dict(electrical=float(d[m + 3]), copper=float(d[m + 4]),
+                         friction=float(d[m + 5]), motor=True,
+                         crank_kinetic=0.5 * model.J_c * float(y1[m + 1]**2 - y0[m + 1]**2))
         return EnergyBalance(
             crank_work=float(d[2 * n + 2]), brake=float(d[2 * n + 3]),
             bearing=float(d[2 * n + 4]), damping=float(d[2 * n + 5]),
-            stored_change=self._model.stored(t1, y1) - self._model.stored(t0, y0))
+            stored_change=model.stored(t1, y1) - model.stored(t0, y0), **motor)
 
 
 def rigid_clevis(params: dict, rpm: float, t, n_units: int = 1):
@@ -447,27 +637,44 @@ def rigid_clevis(params: dict, rpm: float, t, n_units: int = 1):
 
 def simulate_hard(params: dict, rpm: float, brake_torque: float, t_end: float,
                   n_units: int = 1, rtol: float = 1e-10, atol: float = 1e-12,
-                  t_save=None, ripple: float = 0.0, start=None) -> HardResult:
+                  t_save=None, ripple: float = 0.0, start=None,
+                  motor: dict | None = None) -> HardResult:
     """Run the ideal-clutch reference from rest (docs/model.md section 2) to ``t_end`` [s].
 
     Args:
         params: plain parameter values by canonical name (e.g.
             ``bcvt_jax.Params().to_dict()``); ``brake_torque`` and ``n_units``
             in it are ignored in favour of the arguments.
-        rpm: crank speed [rev/min]. brake_torque: brake sliding torque [N m].
+        rpm: crank speed [rev/min] (the starting one with a motor). brake_torque:
+            brake sliding torque [N m].
         n_units: sprag units at crank phases ``2 pi i / n_units``.
         rtol, atol: DOP853 tolerances.
         t_save: times [s] to report the state at; default: every solver step.
         ripple: relative crank-speed ripple once per turn, ``dth2/dt = w2 (1 +
             ripple cos(w2 t))``. A tabulated spring is taken from ``params``
             (``spring_deflection``, ``spring_torque``: magnitude over deflection >= 0).
+        start: ``(ths, ws, wo)`` to start from instead of rest (housings at the
+            clevis, still output); with a motor optionally ``(ths, ws, wo, w2)``.
+        motor: ``{"duty": d}`` to drive the crank by the DC motor (module
+            docstring) at PWM duty ``0 <= d <= 1`` from crank angle 0 at ``rpm``;
+            its constants from ``params``: ``motor_voltage`` [V, 12],
+            ``motor_stall_torque`` [N m, 4.97], ``motor_no_load_speed`` [rad/s,
+            214.15189], ``motor_no_load_current`` [A, 2.1], ``motor_rotor_inertia``
+            [kg m^2, 1.774e-4], ``crank_inertia`` [kg m^2, 2e-3],
+            ``motor_current_limit`` [A, 0: none]; no ``ripple`` with it.
     """
-    model = _Model(params, rpm, brake_torque, n_units, ripple)
-    n = model.n
-    y = np.zeros(2 * n + 6)
-    y[:n] = model.clevis(0.0)[0]
+    model = _Model(params, rpm, brake_torque, n_units, ripple, motor)
+    n, m = model.n, model.m
+    y = np.zeros(model.size)
+    if model.motor:
+        y[m + 1] = model.w2
+    y[:n] = model.clevis(0.0, y)[0]
     if start is not None:
-        y[:n], y[n:2 * n], y[2 * n + 1] = (np.asarray(a, float) for a in start)
+        if len(start) not in ((3, 4) if model.motor else (3,)):
+            raise ValueError("start is (ths, ws, wo), or (ths, ws, wo, w2) with a motor")
+        y[:n], y[n:2 * n], y[2 * n + 1] = (np.asarray(a, float) for a in start[:3])
+        if len(start) == 4:
+            y[m + 1] = float(start[3])
     t = 0.0
     mode, y = model.settle(t, y, Mode((False,) * n, bool(y[2 * n + 1] <= 0.0)))
     segments, switches, steps = [], [], []
@@ -491,13 +698,16 @@ def simulate_hard(params: dict, rpm: float, brake_torque: float, t_end: float,
         if sol.status == 0:
             break
         kind, unit = next(k for k, te in zip(kinds, sol.t_events) if len(te))
+        if kind == "crank_stop":
+            raise RuntimeError(f"hard-switching reference: the motor stalls at t = {t:.9g} s")
         locked, stuck = list(mode.locked), mode.stuck
         if kind in ("engage", "release"):
             locked[unit] = kind == "engage"
         elif kind in ("stop", "breakaway"):
             stuck = kind == "stop"
         new, y = model.settle(t, y, Mode(tuple(locked), stuck))
-        crank = [math.degrees(model.crank(t)[0] + model.phase[i]) % 360.0 for i in range(n)]
+        crank = [math.degrees(model.crank(t, y)[0] + model.phase[i]) % 360.0
+                 for i in range(n)]
         for i in range(n):
             if new.locked[i] != mode.locked[i]:
                 switches.append(Switch(t, "engage" if new.locked[i] else "release", i, crank[i]))
@@ -506,15 +716,17 @@ def simulate_hard(params: dict, rpm: float, brake_torque: float, t_end: float,
         mode = new
 
     result = HardResult(t=np.empty(0), ths=np.empty((0, n)), ws=np.empty((0, n)),
-                        tho=np.empty(0), wo=np.empty(0), switches=switches, rpm=float(rpm),
-                        n_units=n, _model=model, _segments=segments)
+                        tho=np.empty(0), wo=np.empty(0), th2=np.empty(0), w2=np.empty(0),
+                        switches=switches, rpm=float(rpm), n_units=n, _model=model,
+                        _segments=segments)
     if t_save is None:
         ts = np.concatenate([s[0] for s in steps])
         ys = np.concatenate([s[1] for s in steps], axis=1)
     else:
         ts = np.asarray(t_save, dtype=float)
         ys = np.stack([result.state_at(s) for s in ts], axis=1) if ts.size else np.empty(
-            (2 * n + 6, 0))
+            (model.size, 0))
     result.t, result.ths, result.ws = ts, ys[:n].T, ys[n:2 * n].T
     result.tho, result.wo = ys[2 * n], ys[2 * n + 1]
+    result.th2, result.w2 = model.crank(ts, ys)
     return result
