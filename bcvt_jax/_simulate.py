@@ -36,11 +36,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import RESULTS, ParameterError, SolverError, failed, messages
-from ._model.dynamics import base_stops, rest_state, to_state
+from ._model.dynamics import Motor, base_stops, rest_state
 from ._model.kinematics import coupler_angle, rocker_extremes
+from ._model.motor import motor_current
 from ._model.params import Params
 from ._programs import Program, padded_chunks
-from ._solve.orbit import Orbit, orbit, settle
+from ._solve.orbit import Orbit, orbit, orbit_start, settle
 from ._solve.solve import (
     Trace,
     check_points,
@@ -141,7 +142,7 @@ def _over_points(what):
             *args, drive_opts = args
 
             def one(r, b):
-                p, drive = operating_point(params, r, b, drive_opts)
+                p, drive = operating_point(params, r, b, drive_opts, kw["o"].motor)
                 return fn(p, drive, *args, **kw)
 
             shape = jnp.shape(rpm)
@@ -173,7 +174,7 @@ def _orbit(p, drive, *, o):
 @_over_points("steady trace")
 def _steady_trace(p, drive, ts, *, o):
     orb = orbit(p, drive, o)
-    tr, result = run(p, drive, to_state(p, drive, orb.x, 0.0), ts, o)
+    tr, result = run(p, *orbit_start(p, drive, orb.x), ts, o)
     return tr, RESULTS.where(failed(orb.result), orb.result, result)
 
 
@@ -267,6 +268,16 @@ class Simulation(eqx.Module):
             too, where the stops would be (``base_clearance``).
         base_torque_max: peak torque of the stops on a housing [N m] (0: no base).
         base_contact_fraction: fraction of the cycle a housing is past a stop [-].
+
+    With the DC motor (``motor=True``, steady state only):
+        duty: the PWM duty [-] (found where the point holds the speed).
+        crank_rpm: mean crank speed [rev/min] (found where it holds ``duty``).
+        crank_speed_ripple: half the crank speed's range over the cycle over its
+            mean [-] (0.03: the seed's +-3 %).
+        motor_current_mean, motor_current_max: armature current [A].
+        electrical_power: mean power the motor draws, duty x voltage x current [W].
+        motor_efficiency: the motor's shaft power over ``electrical_power`` [-].
+        overall_efficiency: ``output_power`` over ``electrical_power`` [-].
         result: :class:`~bcvt_jax.RESULTS` of each point (with ``throw=False``
             a failed point keeps its place, its outputs NaN or meaningless).
     """
@@ -298,6 +309,14 @@ class Simulation(eqx.Module):
     base_margin: jnp.ndarray | None = None
     base_torque_max: jnp.ndarray | None = None
     base_contact_fraction: jnp.ndarray | None = None
+    duty: jnp.ndarray | None = None
+    crank_rpm: jnp.ndarray | None = None
+    crank_speed_ripple: jnp.ndarray | None = None
+    motor_current_mean: jnp.ndarray | None = None
+    motor_current_max: jnp.ndarray | None = None
+    electrical_power: jnp.ndarray | None = None
+    motor_efficiency: jnp.ndarray | None = None
+    overall_efficiency: jnp.ndarray | None = None
     result: RESULTS | None = None
 
 
@@ -343,15 +362,32 @@ def bearing_loads(p: Params, tr: Trace):
     return norm(load_o2), norm(load_o4), norm(load_o2 + load_o4)
 
 
-def cycle_powers(drive, cyc: Trace):
+def cycle_powers(cyc: Trace):
     """Mean power into the crank (all throws) and into the load over a sampled cycle
     ``cyc`` (last sample = first + one period, dropped) [W]."""
-    w2 = drive.crank(cyc.t[:-1])[1]
-    return (jnp.mean(jnp.sum(cyc.input_torque[:-1], axis=-1) * w2),
+    return (jnp.mean(jnp.sum(cyc.input_torque[:-1], axis=-1) * cyc.crank_speed[:-1]),
             jnp.mean(cyc.brake_torque[:-1] * cyc.wo[:-1]))
 
 
+def motor_outputs(p: Params, drive: Motor, cyc: Trace, power_out):
+    """The motor's outputs over a sampled cycle ``cyc`` (last sample dropped): see
+    :class:`Simulation`."""
+    w2, tm = cyc.crank_speed[:-1], cyc.motor_torque[:-1]
+    i = motor_current(p, drive.duty, w2)
+    electrical = jnp.mean(drive.duty * p.motor_voltage * i)
+    mechanical = jnp.mean(tm * w2)
+    mean = jnp.mean(w2)
+    return dict(duty=drive.duty, crank_rpm=mean * 30.0 / jnp.pi,
+                crank_speed_ripple=(jnp.max(w2) - jnp.min(w2)) / (2 * mean),
+                motor_current_mean=jnp.mean(i), motor_current_max=jnp.max(i),
+                electrical_power=electrical, motor_efficiency=mechanical / electrical,
+                overall_efficiency=power_out / electrical)
+
+
 def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
+    if isinstance(drive, Motor):  # the run from rest needs the duty the orbit finds
+        orb = orbit(p, drive, o)
+        drive = orbit_start(p, drive, orb.x)[0]
     T = period(drive)
     ts = jnp.linspace(0.0, duration, n_samples)
     k = jnp.maximum(jnp.floor(duration / T), 1.0)
@@ -363,14 +399,15 @@ def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
                window_speed_ratio=(yw[1, 2 * n] - yw[0, 2 * n]) / (2 * jnp.pi))
     if not steady:
         return out, result
-    orb = orbit(p, drive, o)
+    if not isinstance(drive, Motor):
+        orb = orbit(p, drive, o)
     m = orb.revolutions  # the settled cycle: one revolution, or two past a period doubling
     tc = jnp.linspace(0.0, m * T, samples_per_cycle + 1)
-    cyc, result_c = run(p, drive, to_state(p, drive, orb.x, 0.0), tc, o)
+    cyc, result_c = run(p, *orbit_start(p, drive, orb.x), tc, o)
     eng = engagement(p, cyc)
     o2, o4, casing = bearing_loads(p, cyc)
     total_in = jnp.sum(cyc.input_torque[:-1], axis=-1)
-    power_in, power_out = cycle_powers(drive, cyc)
+    power_in, power_out = cycle_powers(cyc)
     lo, hi = base_stops(p)
     gap = jnp.min(jnp.minimum(cyc.ths[:-1] - lo, hi - cyc.ths[:-1]), axis=-1)
     out.update(
@@ -392,6 +429,8 @@ def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
         base_margin=jnp.min(gap), base_torque_max=jnp.max(jnp.abs(cyc.base_torque)),
         base_contact_fraction=jnp.mean((gap < 0).astype(float)),
     )
+    if isinstance(drive, Motor):
+        out.update(motor_outputs(p, drive, cyc, power_out))
     for r in (orb.result, result_c):
         result = RESULTS.where(failed(result), result, r)
     return out, result

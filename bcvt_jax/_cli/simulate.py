@@ -51,6 +51,17 @@ COLUMNS = [
     ("solved", "1 if the point was solved; 0 if the solver failed there (its other "
                "columns nan) [-]"),
 ]
+#: Columns of the motor drive (--motor), before ``solved``.
+MOTOR_COLUMNS = [
+    ("duty", "PWM duty [-] (found where the motor holds --rpm)"),
+    ("crank_rpm", "mean crank speed [rev/min] (found where it runs at --duty)"),
+    ("crank_speed_ripple", "half the crank speed's range over a cycle / its mean [-]"),
+    ("motor_current_mean", "mean armature current [A]"),
+    ("motor_current_max", "peak armature current [A]"),
+    ("electrical_power", "mean power drawn by the motor [W]"),
+    ("motor_efficiency", "motor shaft power / electrical_power [-]"),
+    ("overall_efficiency", "output_power / electrical_power [-]"),
+]
 #: Each column's index in the table.
 COL = {c: k for k, (c, _) in enumerate(COLUMNS)}
 
@@ -72,17 +83,26 @@ def add_parser(subparsers) -> None:
             "clutches, Coulomb brake, bearing drag) at every rpm x brake torque. "
             "speed_ratio is the settled periodic response (found by Newton shooting); "
             "the run from rest over --duration gives window_speed_ratio. "
-            "Columns: " + ", ".join(f"{c} = {d}" for c, d in COLUMNS) + "."
+            "Columns: " + ", ".join(f"{c} = {d}" for c, d in COLUMNS) + "; with --motor "
+            "also " + ", ".join(f"{c} = {d}" for c, d in MOTOR_COLUMNS) + "."
         ),
     )
-    p.add_argument("--rpm", type=number_list, required=True,
-                   help="crank speeds [rev/min]: list 200,300 or range 200:600:50")
+    p.add_argument("--rpm", type=number_list,
+                   help="crank speeds [rev/min]: list 200,300 or range 200:600:50 (needed "
+                        "but with --duty)")
     p.add_argument("--torque", type=number_list, default=np.array([0.0]),
                    help="brake sliding torques [N m], list or range (default 0)")
     p.add_argument("--units", type=int, default=None,
                    help="number of sprag units at 360/N deg crank phase (default: params file)")
     p.add_argument("--duration", type=float, default=3.0,
                    help="length of the run from rest [s] (default 3, as on the rig)")
+    p.add_argument("--motor", action="store_true",
+                   help="drive the crank by the rig's DC motor (motor_* and crank_inertia "
+                        "parameters) at a constant PWM duty: the duty that turns the crank at "
+                        "--rpm on average is found, or give --duty")
+    p.add_argument("--duty", type=float, metavar="D",
+                   help="with --motor: run at this PWM duty (0 < D <= 1) instead of a speed; "
+                        "the rpm column is then the crank speed found")
     add_params_option(p)
     p.add_argument("--out", metavar="FILE.csv", help="write the table here")
     p.add_argument("--plot", metavar="FILE.png", nargs="?", const="",
@@ -109,6 +129,7 @@ def run(args: argparse.Namespace) -> int | None:
     from .. import simulate
 
     p = _params(args)
+    motor = _motor_options(args, p)
     rpm, torque = np.asarray(args.rpm, float), np.asarray(args.torque, float)
     if rpm.size == 0 or torque.size == 0:
         raise BcvtError("--rpm and --torque need at least one value each")
@@ -123,13 +144,17 @@ def run(args: argparse.Namespace) -> int | None:
                         f"{MAX_POINTS} in one run (split the grid)")
     grid_rpm, grid_torque = (a.reshape(-1) for a in np.meshgrid(rpm, torque))
     # a point that fails keeps its row (nan, solved 0) and does not take the grid down
-    s = simulate(p, grid_rpm, grid_torque, duration=args.duration, n_samples=2, throw=False)
+    s = simulate(p, grid_rpm, grid_torque, duration=args.duration, n_samples=2, throw=False,
+                 **motor)
     bad = np.asarray(failed(s.result)).reshape(-1)
-    rows = np.array([[float(np.asarray(getattr(s, c))[i].reshape(-1)[0]) for c, _ in COLUMNS[:-1]]
+    columns = COLUMNS[:-1] + (MOTOR_COLUMNS if motor else [])
+    rows = np.array([[float(np.asarray(getattr(s, c))[i].reshape(-1)[0]) for c, _ in columns]
                      for i in range(grid_rpm.size)])
+    header = [c for c, _ in columns] + ["solved"]
+    if args.duty is not None:
+        rows[:, 0] = rows[:, header.index("crank_rpm")]  # the crank speed found
     rows[bad, 2:] = np.nan
     rows = np.column_stack([rows, (~bad).astype(float)])
-    header = [c for c, _ in COLUMNS]
     if args.out:
         write_csv(args.out, header, rows)
     print_table(header[:7], rows[:, :7])
@@ -151,7 +176,7 @@ def run(args: argparse.Namespace) -> int | None:
     if args.plot is not None:
         _plot(rows, plot_path(args), p, window=args.plot_window)
     if args.trace:
-        _trace(p, args.trace, args.out)
+        _trace(p, args.trace, args.out, motor)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         print(f"bcvt: error: the solver failed at {int(bad.sum())} of {bad.size} points "
@@ -188,14 +213,36 @@ def _plot(rows, path: Path, p, window: bool) -> None:
     print(f"figure: {path}")
 
 
-def _trace(p, point, out: str | None) -> None:
+def _motor_options(args, p) -> dict:
+    """The library's motor options from ``--motor``/``--duty``; fills in ``--rpm``
+    with the motor's no-load speed at ``--duty`` (the speed found replaces it)."""
+    if args.duty is None:
+        if args.rpm is None:
+            raise BcvtError("give --rpm (crank speeds), or --motor with --duty")
+        return {"motor": True} if args.motor else {}
+    if not args.motor:
+        raise BcvtError("--duty is the motor's PWM duty: give --motor too")
+    if args.rpm is not None:
+        raise BcvtError("give --rpm (the motor holds that mean speed) or --duty (it runs at "
+                        "that duty), not both")
+    if not 0 < args.duty <= 1:
+        raise BcvtError(f"--duty must be in (0, 1], got {args.duty:g}")
+    if args.trace:
+        raise BcvtError("--trace needs --rpm (the point's crank speed)")
+    from .._model.motor import speed_for
+
+    args.rpm = np.array([float(speed_for(p, args.duty, 0.0)) * 30.0 / np.pi])
+    return {"motor": True, "duty": args.duty}
+
+
+def _trace(p, point, out: str | None, motor: dict) -> None:
     from .. import steady_trace, trace_figure
 
     rpm, tb = point
     if rpm <= 0 or tb < 0:
         raise BcvtError(f"--trace needs rpm > 0 and torque >= 0, got {rpm:g},{tb:g}")
     ts = np.linspace(0.0, 3 * 60.0 / rpm, 1081)
-    tr = steady_trace(p, rpm, tb, ts)
+    tr = steady_trace(p, rpm, tb, ts, **motor)
     th2 = np.degrees(np.asarray(tr.th2)[:, 0])
     deg = np.degrees
     table = np.column_stack([

@@ -9,7 +9,11 @@ clutch; a grounded one-way clutch stops the output turning backwards; a disc
 brake and the bearings load it.
 
 State vector (float64, length ``2 n + 2``): ``[ths_0..ths_{n-1}, ws_0..ws_{n-1},
-tho, wo]`` [rad, rad/s]. Time in s, torques in N m.
+tho, wo]`` [rad, rad/s]. Time in s, torques in N m. With the DC motor
+(:class:`Motor`) the crank's angle and speed follow the state, ``[..., tho, wo,
+th2, w2]`` (length ``2 n + 4``): ``J_c dw2/dt = T_motor - sum_i k24_i T_spring_i``,
+``J_c = motor_rotor_inertia + crank_inertia``, the massless links passing each
+spring's torque to the crank through the linkage's velocity ratio ``k24``.
 
 Smoothed clutch (Leamy and Wasfy 2002): ``T = kappa * ramp(slip)``, with
 ``ramp(x) = eps log(1 + exp(x / eps))``, a soft ``max(0, x)`` of corner width
@@ -38,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .kinematics import rocker_extremes, rocker_motion
+from .motor import motor_torque
 from .params import Params
 from .spring import spring_torque
 
@@ -66,6 +71,26 @@ class Drive(eqx.Module):
         return th2, self.w2 * (1.0 + self.ripple * jnp.cos(arg))
 
 
+class Motor(eqx.Module):
+    """The crank driven by the DC motor (:mod:`~bcvt_jax._model.motor`) at a
+    constant PWM duty; the crank's angle and speed are states.
+
+    Attributes:
+        w2: mean crank speed [rad/s]; one crank revolution of the orbit takes
+            ``2 pi / w2``.
+        duty: PWM duty [-].
+        phase: crank angle of unit 0 at t = 0 [rad].
+        hold: which of the two the operating point holds (static): ``"speed"``
+            (the orbit search finds the duty that turns the crank at ``w2`` on
+            average) or ``"duty"`` (it finds the mean speed at ``duty``).
+    """
+
+    w2: jnp.ndarray
+    duty: jnp.ndarray
+    phase: jnp.ndarray
+    hold: str = eqx.field(static=True, default="speed")
+
+
 def make_drive(rpm, ripple=0.0, order=1.0, phase=0.0) -> Drive:
     """A :class:`Drive` at ``rpm`` [rev/min] (phase [rad])."""
     f = lambda x: jnp.asarray(x, dtype=float)  # noqa: E731
@@ -83,12 +108,33 @@ def ramp(x, eps):
     return jnp.maximum(x, 0.0) + eps * jnp.log1p(jnp.exp(-jnp.abs(x) / eps))
 
 
-def clevis(p: Params, drive: Drive, t):
-    """Rigid clevis angle ``th4k`` [rad] and speed ``w4k`` [rad/s] of every unit,
-    shape (n,), from the closed-form :func:`rocker_motion`."""
-    th2, dth2 = drive.crank(t)
+def crank_state(p: Params, drive, t, y):
+    """Crank angle of unit 0 [rad] and crank speed [rad/s] at time ``t``, state ``y``:
+    from the drive's law, or from the state with a :class:`Motor`."""
+    if isinstance(drive, Motor):
+        n = p.n_units
+        return y[..., 2 * n + 2], y[..., 2 * n + 3]
+    return drive.crank(t)
+
+
+def linkage(p: Params, drive, t, y):
+    """Rigid clevis angle ``th4k`` [rad], speed ``w4k`` [rad/s] and velocity ratio
+    ``k24 = dth4k/dth2`` [-] of every unit, shape (n,), from the closed-form
+    :func:`rocker_motion`."""
+    th2, dth2 = crank_state(p, drive, t, y)
     th4, k24 = rocker_motion(p, th2 + unit_phases(p.n_units))
-    return th4, k24 * dth2
+    return th4, k24 * dth2, k24
+
+
+def clevis(p: Params, drive, t, y=None):
+    """Rigid clevis angle ``th4k`` [rad] and speed ``w4k`` [rad/s] of every unit
+    (:func:`linkage`; ``y`` is needed with a :class:`Motor`)."""
+    return linkage(p, drive, t, y)[:2]
+
+
+def crank_inertia(p: Params):
+    """Inertia on the crank with the motor drive [kg m^2]: rotor and crankshaft."""
+    return p.motor_rotor_inertia + p.crank_inertia
 
 
 def bearing_drag(p: Params, wo):
@@ -137,6 +183,8 @@ class Torques(eqx.Module):
             and a fan load; resisting).
         bearing: bearing drag on the output (resisting).
         base: torque of the base's travel stops on each housing.
+        crank: torque the springs need at the crank, ``sum_i k24_i spring_i``.
+        motor: torque of the DC motor on the crank (0 with a prescribed drive).
     """
 
     spring: jnp.ndarray
@@ -145,6 +193,8 @@ class Torques(eqx.Module):
     brake: jnp.ndarray
     bearing: jnp.ndarray
     base: jnp.ndarray
+    crank: jnp.ndarray
+    motor: jnp.ndarray
 
 
 def split_state(p: Params, y):
@@ -153,17 +203,24 @@ def split_state(p: Params, y):
     return y[..., :n], y[..., n : 2 * n], y[..., 2 * n], y[..., 2 * n + 1]
 
 
-def torques(p: Params, drive: Drive, t, y) -> Torques:
+def torques(p: Params, drive, t, y) -> Torques:
     """All torques of the model at time ``t`` and state ``y``."""
     ths, ws, _, wo = split_state(p, y)
-    th4k, w4k = clevis(p, drive, t)
+    th4k, w4k, k24 = linkage(p, drive, t, y)
+    spring = spring_torque(p, th4k - ths, w4k - ws)
+    if isinstance(drive, Motor):
+        motor = motor_torque(p, drive.duty, crank_state(p, drive, t, y)[1])
+    else:
+        motor = jnp.zeros_like(wo)
     return Torques(
-        spring=spring_torque(p, th4k - ths, w4k - ws),
+        spring=spring,
         clutch=p.kappa_sprag * ramp(ws - wo, p.sprag_eps),
         ground=p.kappa_ground * ramp(-wo, p.sprag_eps),
         brake=output_load(p, wo),
         bearing=bearing_drag(p, wo),
         base=base_torque(p, ths),
+        crank=jnp.sum(k24 * spring, axis=-1),
+        motor=motor,
     )
 
 
@@ -174,30 +231,44 @@ def vector_field(t, y, args):
     tq = torques(p, drive, t, y)
     dws = (tq.spring - tq.clutch + tq.base) / p.J_sprag
     dwo = (jnp.sum(tq.clutch) - tq.brake - tq.bearing + tq.ground) / (p.J_out + p.J_load)
-    return jnp.concatenate([ws, dws, wo[None], dwo[None]])
+    out = [ws, dws, wo[None], dwo[None]]
+    if isinstance(drive, Motor):
+        w2 = crank_state(p, drive, t, y)[1]
+        out += [w2[None], ((tq.motor - tq.crank) / crank_inertia(p))[None]]
+    return jnp.concatenate(out)
 
 
-def rest_state(p: Params, drive: Drive):
-    """The default initial state: housings at rest on unloaded springs, output at rest."""
-    th4k, _ = clevis(p, drive, jnp.asarray(0.0))
-    z = jnp.zeros(p.n_units)
-    return jnp.concatenate([th4k, z, jnp.zeros(2)])
+def rest_state(p: Params, drive):
+    """The default initial state: housings at rest on unloaded springs, output at
+    rest (with a :class:`Motor`, the crank at rest at ``phase``)."""
+    return to_state(p, drive, jnp.zeros(2 * p.n_units + 1 + isinstance(drive, Motor)), 0.0)
 
 
-def to_state(p: Params, drive: Drive, x, t):
+def to_state(p: Params, drive, x, t):
     """Full state at time ``t`` [s] from the reduced state ``x = (th4k - ths, ws, wo)``
-    (spring deflections [rad], housing speeds [rad/s], output speed [rad/s]);
-    the output angle is 0."""
+    (spring deflections [rad], housing speeds [rad/s], output speed [rad/s]; with
+    a :class:`Motor` also the crank speed [rad/s], at crank angle ``phase``: ``t``
+    a whole number of revolutions); the output angle is 0."""
     n = p.n_units
+    if isinstance(drive, Motor):
+        crank = jnp.stack([drive.phase, x[2 * n + 1]])
+        y = jnp.concatenate([jnp.zeros(2 * n + 2), crank])
+        th4k = clevis(p, drive, t, y)[0]
+        return jnp.concatenate([th4k - x[:n], x[n : 2 * n], jnp.zeros(1), x[2 * n : 2 * n + 1],
+                                crank])
     th4k, _ = clevis(p, drive, t)
     return jnp.concatenate([th4k - x[:n], x[n : 2 * n], jnp.zeros(1), x[2 * n :]])
 
 
-def to_reduced(p: Params, drive: Drive, y, t):
-    """The reduced state ``(th4k - ths, ws, wo)`` of the full state ``y`` at time ``t``."""
+def to_reduced(p: Params, drive, y, t):
+    """The reduced state ``(th4k - ths, ws, wo)`` (and the crank speed with a
+    :class:`Motor`) of the full state ``y`` at time ``t``."""
     ths, ws, _, wo = split_state(p, y)
-    th4k, _ = clevis(p, drive, t)
-    return jnp.concatenate([th4k - ths, ws, wo[None]])
+    th4k, _ = clevis(p, drive, t, y)
+    out = [th4k - ths, ws, wo[None]]
+    if isinstance(drive, Motor):
+        out.append(crank_state(p, drive, t, y)[1][None])
+    return jnp.concatenate(out)
 
 
 def housing_resonances(p: Params, rpm_range) -> list[tuple[int, float]]:

@@ -78,6 +78,14 @@ class Params(eqx.Module):
             ``base_stiffness`` and width ``base_width`` [N m/rad, rad, rad]
             (:func:`~bcvt_jax._model.dynamics.base_torque`); 0 stiffness (the
             default) is no base, the housing swings freely.
+        motor_voltage, motor_stall_torque, motor_no_load_speed,
+            motor_no_load_current: the crank's DC motor (seed Table 2) [V, N m,
+            rad/s, A]: its full-voltage torque-speed line and internal friction
+            (:mod:`~bcvt_jax._model.motor`); used only with the motor drive.
+        motor_rotor_inertia, crank_inertia: the motor's rotor and the crankshaft
+            with its flywheel [kg m^2] (the crank's is not in the seed: set
+            from the crank-speed ripple it measured, docs/model.md section 2.7).
+        motor_current_limit: the PWM controller's current limit [A] (0: none).
         spring_deflection, spring_torque: optional tabulated torque-deflection
             curve of the spring [rad, N m] (both or neither); replaces the
             linear ``k_spring`` where a model supports it.
@@ -121,6 +129,15 @@ class Params(eqx.Module):
     base_stiffness: jnp.ndarray = _p(0.0)
     base_clearance: jnp.ndarray = _p(0.3)
     base_width: jnp.ndarray = _p(0.005)
+    motor_voltage: jnp.ndarray = _p(12.0)
+    motor_stall_torque: jnp.ndarray = _p(4.97)
+    motor_no_load_speed: jnp.ndarray = _p(2045.0 * math.pi / 30.0)
+    motor_no_load_current: jnp.ndarray = _p(2.1)
+    motor_rotor_inertia: jnp.ndarray = _p(1.774e-4)
+    # not in the seed: set so that the crank speed varies +-3 % over a cycle at
+    # 350 rpm / 2.5 N m with a constant duty, as the seed measured (Figure 74)
+    crank_inertia: jnp.ndarray = _p(1.0e-2)
+    motor_current_limit: jnp.ndarray = _p(0.0)
     spring_deflection: jnp.ndarray | None = eqx.field(default=None, converter=_curve)
     spring_torque: jnp.ndarray | None = eqx.field(default=None, converter=_curve)
     n_units: int = eqx.field(default=1, static=True)
@@ -169,16 +186,21 @@ UNITS = {
     "bearing_w_sat": "rad/s", "joint_friction": "-", "beam_E": "Pa", "sprag_mass": "kg",
     "backstop_stiffness": "N m/rad", "backstop_gap": "rad", "backstop_width": "rad",
     "base_stiffness": "N m/rad", "base_clearance": "rad", "base_width": "rad",
+    "motor_voltage": "V", "motor_stall_torque": "N m", "motor_no_load_speed": "rad/s",
+    "motor_no_load_current": "A", "motor_rotor_inertia": "kg m^2", "crank_inertia": "kg m^2",
+    "motor_current_limit": "A",
     "spring_deflection": "rad", "spring_torque": "N m", "n_units": "-",
 }
 
 _POSITIVE = {"r1", "r2", "r3", "r4", "J_sprag", "J_out", "k_spring", "kappa_sprag",
              "kappa_ground", "sprag_eps", "w_reg", "bearing_w_sat", "beam_E", "beam_width",
              "beam_thickness", "beam_length", "backstop_gap", "backstop_width",
-             "base_clearance", "base_width"}
+             "base_clearance", "base_width", "motor_voltage", "motor_stall_torque",
+             "motor_no_load_speed", "motor_rotor_inertia"}
 _NONNEGATIVE = {"c_spring", "brake_torque", "load_viscous", "load_fan", "J_load",
                 "bearing_tau0", "bearing_tau_sat", "joint_friction", "joint_radius",
-                "sprag_mass", "sprag_com_offset", "backstop_stiffness", "base_stiffness"}
+                "sprag_mass", "sprag_com_offset", "backstop_stiffness", "base_stiffness",
+                "motor_no_load_current", "crank_inertia", "motor_current_limit"}
 
 # Tables a parameter file may hold besides [params]; their contents belong to
 # the modules that use them (rig calibration, fit results, design settings).

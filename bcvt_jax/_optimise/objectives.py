@@ -112,7 +112,7 @@ def settled_cycles(p: Params, target: Target, options: Options = Options()) -> C
                           forward_mode=True)
         wo = cyc.wo[:-1]
         o2, o4, _ = bearing_loads(q, cyc)
-        power_in, power_out = cycle_powers(drive, cyc)
+        power_in, power_out = cycle_powers(cyc)
         out = Cycles(
             speed_ratio=cyc.tho[-1] / (2 * jnp.pi * orb.revolutions),
             input_power=power_in, output_power=power_out,

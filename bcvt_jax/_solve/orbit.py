@@ -26,19 +26,95 @@ import jax
 import jax.numpy as jnp
 
 from .._errors import RESULTS, failed
-from .._model.dynamics import Drive, rest_state, to_reduced, to_state
+from .._model.dynamics import (
+    Drive,
+    Motor,
+    crank_state,
+    make_drive,
+    rest_state,
+    to_reduced,
+    to_state,
+    torques,
+    vector_field,
+)
+from .._model.motor import duty_for, speed_for
 from .._model.params import Params
 from .solve import Options, period, solve
 
 
-def cycle_map(x, p: Params, drive: Drive, o: Options, forward_mode: bool = False,
-              revolutions=1):
+def with_unknown(drive, z):
+    """The drive of the orbit vector ``z``: with a :class:`Motor`, the duty (it holds
+    the speed) or the mean speed (it holds the duty) is ``z``'s last entry."""
+    if not isinstance(drive, Motor):
+        return drive
+    if drive.hold == "speed":
+        return eqx.tree_at(lambda d: d.duty, drive, z[-1])
+    return eqx.tree_at(lambda d: d.w2, drive, z[-1])
+
+
+def orbit_start(p: Params, drive, z):
+    """``(drive, full state at t = 0)`` of the orbit vector ``z``."""
+    d = with_unknown(drive, z)
+    return d, to_state(p, d, z[:-1] if isinstance(drive, Motor) else z, 0.0)
+
+
+def cycle_map(z, p: Params, drive, o: Options, forward_mode: bool = False, revolutions=1):
     """``revolutions`` crank revolutions (1 or 2, may be traced) from t = 0:
-    ``(next reduced state, output advance [rad], result)``."""
+    ``(next orbit vector, output advance [rad], result)``.
+
+    The orbit vector is the reduced state (:func:`~bcvt_jax._model.dynamics.to_state`);
+    with a :class:`Motor` it also holds the crank speed and, last, the unknown of
+    the operating point (:func:`with_unknown`), which the map moves by the crank's
+    relative miss of its ``revolutions`` turns, ``(1 + |s|) miss``: the map's fixed
+    point is a periodic orbit that turns the crank exactly that far in the period
+    ``2 pi revolutions / w2``."""
+    drive, y0 = orbit_start(p, drive, z)
     t1 = revolutions * period(drive)
-    ys, result = solve(p, drive, to_state(p, drive, x, 0.0), t1, t1[None], o, forward_mode)
+    ys, result = solve(p, drive, y0, t1, t1[None], o, forward_mode)
     y1 = ys[-1]
-    return to_reduced(p, drive, y1, t1), y1[2 * p.n_units], result
+    z1 = to_reduced(p, drive, y1, t1)
+    if isinstance(drive, Motor):
+        turns = 2 * jnp.pi * revolutions
+        miss = (crank_state(p, drive, t1, y1)[0] - drive.phase - turns) / turns
+        z1 = jnp.concatenate([z1, z[-1:] - (1.0 + jnp.abs(z[-1:])) * miss])
+    return z1, y1[2 * p.n_units], result
+
+
+def floquet_matrix(p: Params, drive, z, jac, revolutions=1):
+    """The Jacobian of the Poincare map whose eigenvalues are the orbit's Floquet
+    multipliers, from the Jacobian ``jac`` of :func:`cycle_map` at the orbit ``z``.
+
+    With a prescribed drive it is ``jac``. With the motor the system is autonomous
+    and the section is the crank angle: ``P_x = Phi_x - xdot (d th2(T) / dx) / w2``,
+    ``Phi_x`` the fixed-time map's block of ``jac`` (the unknown held), ``d th2(T)
+    / dx`` from its last row, ``xdot`` the reduced state's rate at the orbit's start
+    (= at its end)."""
+    if not isinstance(drive, Motor):
+        return jac
+    d, y0 = orbit_start(p, drive, z)
+    f0 = vector_field(0.0, y0, (p, d))
+    _, xdot = jax.jvp(lambda y: to_reduced(p, d, y, 0.0), (y0,), (f0,))
+    turns = 2 * jnp.pi * revolutions
+    dth2 = -jac[-1, :-1] * turns / (1.0 + jnp.abs(z[-1]))
+    return jac[:-1, :-1] - jnp.outer(xdot, dth2) / y0[-1]
+
+
+def _runup_drive(p: Params, drive):
+    """The prescribed drive of the run up before the search: the operating point's
+    speed, or with a motor that holds its duty the motor's speed at no load."""
+    if not isinstance(drive, Motor):
+        return drive
+    w2 = drive.w2 if drive.hold == "speed" else speed_for(p, drive.duty, 0.0)
+    return make_drive(w2 * 30.0 / jnp.pi, phase=drive.phase)
+
+
+def _motor_guess(p: Params, drive, run: Drive, ts, ys):
+    """The motor's unknown (duty or mean speed) that balances the mean crank torque
+    of the sampled run up ``ys`` at ``ts`` (last sample one revolution after the first)."""
+    need = jnp.mean(jax.vmap(lambda t, y: torques(p, run, t, y).crank)(ts[:-1], ys[:-1]))
+    if drive.hold == "speed":
+        return duty_for(p, run.w2, need)
+    return speed_for(p, drive.duty, need)
 
 
 class Orbit(eqx.Module):
@@ -47,7 +123,9 @@ class Orbit(eqx.Module):
     Attributes:
         x: reduced state at the start of a steady crank cycle (t = 0): spring
             deflections ``th4k - ths`` [rad] (n), housing speeds [rad/s] (n),
-            output speed [rad/s].
+            output speed [rad/s]; with the motor also the crank speed [rad/s] and,
+            last, the duty [-] (it holds the speed) or the mean crank speed
+            [rad/s] (it holds the duty).
         residual: max |map(x) - x| / (1 + |x|) at the solution [-].
         multiplier: largest modulus of the Floquet multipliers [-] (of the map
             over ``revolutions``); < 1 is a stable (settled) orbit.
@@ -93,7 +171,7 @@ def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]
     can end too far from the orbit for Newton's method (the seed unloaded at
     348 rpm: no orbit after 12 revolutions, found after 36). See :func:`_search`."""
     p, drive = jax.lax.stop_gradient((p, drive))
-    n = 2 * p.n_units + 1
+    n = 2 * p.n_units + 1 + 2 * isinstance(drive, Motor)
 
     def again(c):
         return (c[2] == 0) | ((c[2] < 2) & (c[0].result == RESULTS.no_orbit))
@@ -108,7 +186,7 @@ def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]
     none = Orbit(x=jnp.zeros(n), residual=jnp.asarray(jnp.inf), multiplier=jnp.asarray(0.0),
                  newton_steps=jnp.asarray(0), revolutions=jnp.asarray(1),
                  result=RESULTS.successful)
-    init = (none, jnp.zeros((n, n)), jnp.asarray(0), rest_state(p, drive))
+    init = (none, jnp.zeros((n, n)), jnp.asarray(0), rest_state(p, _runup_drive(p, drive)))
     orb, jac, _, _ = jax.lax.while_loop(again, attempt, init)
     return orb, jac
 
@@ -136,11 +214,17 @@ def _search(p: Params, drive: Drive, o: Options, y_start, cycles):
     so that the search cannot return to it). Where that search finds nothing, the
     period-1 orbit is returned.
     """
-    T = period(drive)
+    run = _runup_drive(p, drive)
+    T = period(run)
     loose = Options(rtol=max(o.rtol, 1e-6), atol=max(o.atol, 1e-6), max_steps=o.max_steps)
     t_up = cycles * T
-    ys, warmup = solve(p, drive, y_start, t_up, t_up[None], loose)
-    x0 = to_reduced(p, drive, ys[-1], t_up)
+    ts = t_up + T * jnp.linspace(-1.0, 0.0, 33)
+    ys, warmup = solve(p, run, y_start, t_up, ts, loose)
+    x0 = to_reduced(p, run, ys[-1], t_up)
+    if isinstance(drive, Motor):
+        guess = _motor_guess(p, drive, run, ts, ys)
+        w2 = run.w2 if drive.hold == "speed" else guess
+        x0 = jnp.concatenate([x0, w2[None], guess[None]])
     scale = 1.0 + jnp.abs(x0)
     n = x0.size
     eye = jnp.eye(n)
@@ -214,8 +298,9 @@ def _search(p: Params, drive: Drive, o: Options, y_start, cycles):
                  total=c["total"] + 1, bad=c["bad"] | ~ok, stalled=stalled, near=near)
         # a period-1 orbit with a real multiplier beyond -1: the two-revolution map
         x1, res1, jac1 = c["best"]
+        stab = floquet_matrix(p, drive, x1, jac1)
         flip = ((c["m"] == 1) & ~searching(c) & ~c["bad"] & (res1 <= o.accept_tol)
-                & (jnp.linalg.det(eye + jac1) < 0))
+                & (jnp.linalg.det(jnp.eye(stab.shape[0]) + stab) < 0))
         again = dict(c, x=x0, res=jnp.asarray(jnp.inf), best=(x0, jnp.asarray(jnp.inf), 0 * jac1),
                      i=jnp.asarray(0), stalled=jnp.asarray(False), near=jnp.asarray(False),
                      m=jnp.asarray(2), root=x1, first=c["best"])
@@ -232,7 +317,7 @@ def _search(p: Params, drive: Drive, o: Options, y_start, cycles):
     (x, res, jac), m = jax.tree.map(lambda a, b: jnp.where(lost, a, b), (c["first"], 1),
                                     (c["best"], c["m"]))
     bad = c["bad"] & ~lost
-    mult = jnp.max(jnp.abs(jnp.linalg.eigvals(jac)))
+    mult = jnp.max(jnp.abs(jnp.linalg.eigvals(floquet_matrix(p, drive, x, jac, m))))
     result = RESULTS.where(failed(warmup), RESULTS.solver_failed, RESULTS.successful)
     result = RESULTS.where(~failed(result) & (bad | ~(res <= o.accept_tol)), RESULTS.no_orbit,
                            result)
@@ -305,7 +390,8 @@ def settle(p: Params, drive: Drive, o: Options, forward_mode: bool = False):
     orb = orbit_forward(p, drive, o) if forward_mode else orbit(p, drive, o)
     _, advance, result = cycle_map(orb.x, p, drive, o, forward_mode, orb.revolutions)
     result = RESULTS.where(failed(orb.result), orb.result, result)
-    return orb, to_state(p, drive, orb.x, 0.0), advance / (2 * jnp.pi * orb.revolutions), result
+    y0 = orbit_start(p, drive, orb.x)[1]
+    return orb, y0, advance / (2 * jnp.pi * orb.revolutions), result
 
 
 def map_derivatives(x, p: Params, drive: Drive, o: Options, revolutions=1,

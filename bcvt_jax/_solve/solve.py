@@ -19,7 +19,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import RESULTS, ParameterError
-from .._model.dynamics import Drive, make_drive, split_state, torques, unit_phases, vector_field
+from .._model.dynamics import (
+    Drive,
+    Motor,
+    crank_state,
+    make_drive,
+    split_state,
+    torques,
+    unit_phases,
+    vector_field,
+)
 from .._model.kinematics import fourbar
 from .._model.params import Params
 from .integrate import Config, integrate, integrate_forward
@@ -27,8 +36,9 @@ from .linear import Arrowhead
 from .rodas import Rodas4
 
 _TERM = dfx.ODETerm(vector_field)
-#: Options of the crank drive (see :class:`~bcvt_jax.Drive`), traced, not static.
-DRIVE_KEYS = ("ripple", "ripple_order", "phase")
+#: Options of the crank drive (see :class:`~bcvt_jax.Drive`; ``duty`` for the
+#: motor, :class:`~bcvt_jax._model.dynamics.Motor`), traced, not static.
+DRIVE_KEYS = ("ripple", "ripple_order", "phase", "duty")
 
 
 class Options(eqx.Module):
@@ -44,6 +54,8 @@ class Options(eqx.Module):
             Jacobian (and, from three units on, Broyden steps between two of them).
         newton_tol: relative residual of the one-revolution map that stops Newton.
         accept_tol: largest relative residual accepted as an orbit.
+        motor: drive the crank by the DC motor (:class:`~bcvt_jax._model.dynamics.Motor`):
+            at the operating point's mean speed, or at the drive option ``duty``.
     """
 
     rtol: float = eqx.field(static=True, default=1e-7)
@@ -54,13 +66,26 @@ class Options(eqx.Module):
     newton_steps: int = eqx.field(static=True, default=10)
     newton_tol: float = eqx.field(static=True, default=1e-7)
     accept_tol: float = eqx.field(static=True, default=1e-4)
+    motor: bool = eqx.field(static=True, default=False)
 
 
 def split_options(opts: dict) -> tuple[dict, Options]:
     """Keyword options of the public functions: (drive options as float arrays,
     :class:`Options` from the rest). Unknown names raise :class:`ParameterError`."""
     opts = dict(opts)
-    drive = {k: jnp.asarray(opts.pop(k), dtype=float) for k in DRIVE_KEYS if k in opts}
+    drive = {k: jnp.asarray(opts.pop(k), dtype=float) for k in DRIVE_KEYS
+             if opts.get(k) is not None}
+    for k in DRIVE_KEYS:
+        opts.pop(k, None)
+    if opts.get("motor") and ({"ripple", "ripple_order"} & set(drive)):
+        raise ParameterError("a crank-speed ripple is for the prescribed drive; the motor's "
+                             "crank speed follows from its load")
+    if "duty" in drive and not opts.get("motor"):
+        raise ParameterError("duty is the motor's: give motor=True (bcvt: --motor)")
+    if "duty" in drive and not _is_traced(drive["duty"]):
+        d = np.asarray(drive["duty"])
+        if not np.all(np.isfinite(d) & (d > 0) & (d <= 1)):
+            raise ParameterError(f"duty must be in (0, 1], got {d.flat[0]:g}")
     known = {f.name for f in dataclasses.fields(Options)}
     unknown = [k for k in opts if k not in known]
     if unknown:
@@ -89,30 +114,40 @@ def check_points(rpm, brake_torque) -> tuple[np.ndarray, np.ndarray]:
     return rpm, torque
 
 
-def operating_point(params: Params, rpm, brake_torque, drive_opts=None) -> tuple[Params, Drive]:
+def _is_traced(x) -> bool:
+    return isinstance(x, jax.core.Tracer)
+
+
+def operating_point(params: Params, rpm, brake_torque, drive_opts=None, motor: bool = False):
     """``params`` with the brake set to ``brake_torque`` [N m], and the drive at
-    ``rpm`` [rev/min] with ``drive_opts`` (``ripple``, ``ripple_order``, ``phase``)."""
+    ``rpm`` [rev/min] with ``drive_opts`` (``ripple``, ``ripple_order``, ``phase``):
+    a :class:`Drive`, or with ``motor`` a :class:`Motor` that holds that mean speed
+    (or, given ``duty``, that duty)."""
     d = drive_opts or {}
     p = params.replace(brake_torque=jnp.asarray(brake_torque, dtype=float))
     drive = make_drive(rpm, d.get("ripple", 0.0), d.get("ripple_order", 1.0), d.get("phase", 0.0))
+    if motor:
+        hold = "duty" if "duty" in d else "speed"
+        drive = Motor(drive.w2, jnp.asarray(d.get("duty", 0.0), dtype=float), drive.phase, hold)
     return p, drive
 
 
-def period(drive: Drive):
+def period(drive):
     """One crank revolution [s]."""
     return 2 * jnp.pi / drive.w2
 
 
-def solver(p: Params) -> Rodas4:
+def solver(p: Params, drive=None) -> Rodas4:
     """The step method for the model's state: Rodas4 with block elimination over
     the sprag units (:class:`~bcvt_jax._solve.linear.Arrowhead`) from two units on;
     for one unit the dense Jacobian and unrolled LU take no more passes and compile
     smaller programs for the fits' and designs' derivatives. (At two units the
     dense path took 82 s for the settled seed grid, warm, against 1.2 s: measured
-    with ``benchmarks/bench_units.py``.)"""
+    with ``benchmarks/bench_units.py``.) The motor's crank joins the output shaft
+    in the border."""
     if p.n_units == 1:
         return Rodas4()
-    return Rodas4(linear=Arrowhead(p.n_units))
+    return Rodas4(linear=Arrowhead(p.n_units, 4 if isinstance(drive, Motor) else 2))
 
 
 def solve(p: Params, drive: Drive, y0, t1, ts, o: Options, forward_mode: bool = False):
@@ -120,7 +155,7 @@ def solve(p: Params, drive: Drive, y0, t1, ts, o: Options, forward_mode: bool = 
     or a tuple of arrays for several save sets); returns ``(ys, result)``.
     Differentiable in reverse mode (discrete adjoint), or in forward mode with
     ``forward_mode``."""
-    cfg = Config(_TERM, solver(p), o.rtol, o.atol, o.max_steps, o.reverse_steps)
+    cfg = Config(_TERM, solver(p, drive), o.rtol, o.atol, o.max_steps, o.reverse_steps)
     single = not isinstance(ts, tuple)
     run = integrate_forward if forward_mode else integrate
     ys, bad = run(cfg, (p, drive), y0, t1, (ts,) if single else ts, 1e-5 * period(drive))
@@ -142,6 +177,9 @@ class Trace(eqx.Module):
         link_force: coupler force F3 [N], positive pushing the clevis.
         input_torque: crank torque of each throw, F3 r2 sin(th3 - th2) [N m].
         base_torque: torque of the base's travel stops on each housing [N m].
+        crank_speed: crank speed [rad/s].
+        motor_torque: torque of the DC motor on the crank [N m] (0 with a
+            prescribed drive).
     """
 
     t: jnp.ndarray
@@ -159,11 +197,14 @@ class Trace(eqx.Module):
     link_force: jnp.ndarray
     input_torque: jnp.ndarray
     base_torque: jnp.ndarray
+    crank_speed: jnp.ndarray
+    motor_torque: jnp.ndarray
 
 
 def _trace_at(p: Params, drive: Drive, t, y) -> Trace:
     ths, ws, tho, wo = split_state(p, y)
-    fb = fourbar(p, drive.crank(t)[0] + unit_phases(p.n_units))
+    th2, w2 = crank_state(p, drive, t, y)
+    fb = fourbar(p, th2 + unit_phases(p.n_units))
     tq = torques(p, drive, t, y)
     f3 = tq.spring / (p.r4 * jnp.sin(fb.th3 - fb.th4))
     return Trace(
@@ -171,6 +212,7 @@ def _trace_at(p: Params, drive: Drive, t, y) -> Trace:
         spring_torque=tq.spring, clutch_torque=tq.clutch, ground_torque=tq.ground,
         brake_torque=tq.brake, bearing_torque=tq.bearing, link_force=f3,
         input_torque=f3 * p.r2 * jnp.sin(fb.th3 - fb.th2), base_torque=tq.base,
+        crank_speed=w2, motor_torque=tq.motor,
     )
 
 
