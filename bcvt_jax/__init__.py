@@ -128,6 +128,7 @@ _PLOTS = (
     "draw_linkage",
     "fit_figure",
     "kinematics_figure",
+    "motor_figure",
     "pareto_figure",
     "plot_cycles",
     "pseudostatic_figure",

@@ -481,6 +481,55 @@ def trace_figure(tr, rpm: float, brake_torque: float):
     return fig
 
 
+def motor_figure(params: Params, sim, idle, *, band: float = 0.03):
+    """The motor-driven rig: the settled cycle of one point (a :class:`~bcvt_jax.Simulation`
+    of ``params`` with ``motor=True``) over crank rotation (crank speed with a +-``band`` band,
+    armature current, motor and spring torques at the crank) and a run from rest
+    with a locked output (``idle``, a :class:`~bcvt_jax.Trace`: the idling motor)."""
+    from ._model.motor import motor_current
+
+    cyc = sim.cycle
+    x = np.degrees(np.asarray(cyc.th2)[:, 0] - np.asarray(cyc.th2)[0, 0])
+    w2 = np.asarray(cyc.crank_speed)
+    rpm = w2 * 30 / np.pi
+    mean = float(sim.crank_rpm)
+    fig, axs = plt.subplots(2, 2, figsize=(11, 7))
+    ax = axs[0, 0]
+    ax.plot(x, rpm, label="crank speed")
+    ax.axhspan(mean * (1 - band), mean * (1 + band), color="C2", alpha=0.15,
+               label=f"+-{100 * band:g} % (seed, measured)")
+    ax.set_ylabel("crank speed [rpm]")
+    ax.set_title(f"ripple +-{100 * float(sim.crank_speed_ripple):.1f} % at duty "
+                 f"{float(sim.duty):.3f}")
+    ax.legend(fontsize=8)
+    ax = axs[1, 0]
+    ax.plot(x, np.asarray(motor_current(params, sim.duty, w2)), color="C1")
+    ax.set_ylabel("armature current [A]")
+    ax.set_xlabel("crank rotation from cycle start [deg]")
+    ax.set_title(f"mean {float(sim.motor_current_mean):.2f} A; efficiency: motor "
+                 f"{float(sim.motor_efficiency):.2f}, transmission {float(sim.efficiency):.2f}, "
+                 f"overall {float(sim.overall_efficiency):.2f}", fontsize=9)
+    ax = axs[0, 1]
+    ax.plot(x, np.asarray(cyc.motor_torque), label="motor")
+    ax.plot(x, np.asarray(cyc.input_torque).sum(axis=-1), label="springs, through the linkage")
+    ax.set_ylabel("torque at the crank [N m]")
+    ax.set_xlabel("crank rotation from cycle start [deg]")
+    ax.legend(fontsize=8)
+    ax = axs[1, 1]
+    t = np.asarray(idle.t)
+    ax.plot(t, np.asarray(idle.crank_speed) * 30 / np.pi, label="crank")
+    ax.plot(t, np.asarray(idle.wo) * 30 / np.pi, label="output")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("speed [rpm]")
+    ax.set_title("idling: full duty, output locked by the brake", fontsize=9)
+    ax.legend(fontsize=8)
+    for a in axs.flat:
+        a.grid(alpha=0.3)
+    fig.suptitle(f"DC motor drive at {mean:.0f} rpm, brake {float(sim.brake_torque):g} N m")
+    fig.tight_layout()
+    return fig
+
+
 def plot_cycles(log, title: str | None = None):
     """Figure of the cycles over crank angle (like the seed's figs. 73 and 76):
     housing and output angles, speeds, link force and output torque."""

@@ -210,7 +210,10 @@ def steady_trace(params: Params, rpm, brake_torque, ts, **opts) -> Trace:
 def run_trace(params: Params, rpm, brake_torque, ts, *, y0=None, **opts) -> Trace:
     """Time series from rest (docs/model.md section 2) or from state ``y0`` at
     times ``ts`` [s] (increasing, ts[0] >= 0). State layout: see
-    :mod:`bcvt_jax._model.dynamics`."""
+    :mod:`bcvt_jax._model.dynamics` (the motor's, ``motor=True``, needs ``duty``)."""
+    if opts.get("motor") and opts.get("duty") is None:
+        raise ParameterError("a run of the motor drive needs its duty (the speed is found "
+                             "only on the periodic orbit)")
     return _call(_run_trace, params, rpm, brake_torque, (jnp.asarray(ts, float), y0), opts,
                  "run_trace")[0]
 
