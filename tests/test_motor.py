@@ -1,4 +1,4 @@
-"""The DC motor drive (docs/model.md section 2.7): its law in closed form, the
+"""The DC motor drive (docs/model.md section 2): its law in closed form, the
 settled motor-driven orbit against the event-driven reference (its own motor code,
 tests/reference/hard_switching.py), the infinite-inertia limit, idling, the energy
 balance at the crank and gradients through the motor against central differences."""

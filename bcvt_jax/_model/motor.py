@@ -1,4 +1,5 @@
-"""The rig's DC motor, which drives the crank directly (docs/model.md section 2.7).
+"""The rig's DC motor, which drives the crank directly (docs/model.md section 2,
+"The DC motor drive").
 
 The seed's motor data (stall torque 4.97 N m, no-load speed 2045 rpm and
 no-load current 2.1 A at 12 V, with a listed armature resistance of 1.9 ohm)

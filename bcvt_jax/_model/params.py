@@ -84,7 +84,8 @@ class Params(eqx.Module):
             (:mod:`~bcvt_jax._model.motor`); used only with the motor drive.
         motor_rotor_inertia, crank_inertia: the motor's rotor and the crankshaft
             with its flywheel [kg m^2] (the crank's is not in the seed: set
-            from the crank-speed ripple it measured, docs/model.md section 2.7).
+            from the crank-speed ripple it measured: docs/model.md, "The DC
+            motor drive").
         motor_current_limit: the PWM controller's current limit [A] (0: none).
         spring_deflection, spring_torque: optional tabulated torque-deflection
             curve of the spring [rad, N m] (both or neither); replaces the
