@@ -293,3 +293,32 @@ def test_spring_points_as_free_parameters():
             free_set([bad], tab, None)
     with pytest.raises(bcvt.ParameterError, match="spring_curve or spring_torque"):
         free_set(["spring_torque"], tab, None)
+
+
+def test_weighted_objectives_find_the_compromise(tmp_path, capsys):
+    """Peak link force and peak crank torque trade off along the linkages that meet the
+    curve: weighted equally (each relative to the plain design's), the optimum lies
+    between the two single-objective optima and beats both on the weighted sum."""
+    target = _target(KNOWN)
+    plain = design(target, SEED, model="pseudostatic", progress=False)
+    names = ("link_force_max", "input_torque_max")
+    ref = bcvt.objective_values(plain.params, target, "pseudostatic")
+    ends = [bcvt.improve(target, plain.params, minimize=n, progress=False) for n in names]
+    both = bcvt.improve(target, plain.params, weights=dict.fromkeys(names, 1.0), progress=False)
+
+    def weighted(r):
+        return sum(r.objectives[n] / ref[n] for n in names) / 2
+
+    # measured: 0.655 of the plain design's against 0.715 (force alone) and 0.980
+    # (torque alone); force 17.6 < 20.1 < 60.3 N, crank torque 1.61 > 1.38 > 1.34 N m
+    assert weighted(both) < min(weighted(e) for e in ends) - 1e-3
+    force = [r.objectives["link_force_max"] for r in (ends[0], both, ends[1])]
+    torque = [r.objectives["input_torque_max"] for r in (ends[0], both, ends[1])]
+    assert force[0] < force[1] < force[2] and torque[0] > torque[1] > torque[2]
+    assert _curve_error(both.params) < 0.02
+    assert cf.violated_constraints(both.params, 7.0, Constraints()) == []
+    curve = _known_curve_file(tmp_path)
+    for bad, says in (("link_force_max=0", "positive weight"), ("link_force=1", "unknown")):
+        assert main(["design", "--target", str(curve), "--model", "pseudostatic",
+                     "--weights", bad, "--out", str(tmp_path / "d.toml")]) == 2
+        assert says in capsys.readouterr().err

@@ -50,6 +50,11 @@ def add_parser(sub) -> None:
                    help="as --minimize, but raise this: efficiency, output over input energy "
                         "of the settled cycles with equal time at every target point "
                         "(sum of output powers / sum of input powers; --model dynamic)")
+    p.add_argument("--weights", metavar="NAME=W,...", default=None,
+                   help="instead of --minimize/--maximize, several objectives at once: lower "
+                        "the weighted sum of them, each relative to its value in the plain "
+                        "design and the maximised efficiency counting negatively, e.g. "
+                        "link_force_max=1,input_torque_max=0.5")
     p.add_argument("--pareto", metavar="A,B", default=None,
                    help="instead of one design, the trade-off between two objectives (of "
                         "the --minimize and --maximize names, e.g. link_force_max,efficiency) "
@@ -108,7 +113,8 @@ def run(args) -> int | None:
     _common.require(args.rounds >= 1 and args.inner_steps >= 1,
                     "--rounds and --inner-steps must be at least 1")
     pareto = _pareto_names(args) if args.pareto else None
-    named = pareto or [n for n in (args.minimize, args.maximize) if n]
+    weights = _weights(args) if args.weights else None
+    named = pareto or list(weights or ()) or [n for n in (args.minimize, args.maximize) if n]
     dynamic = [n for n in named if n not in PSEUDOSTATIC]
     _common.require(args.model == "dynamic" or not dynamic,
                     f"{', '.join(dynamic)} comes from the settled cycle: it needs --model dynamic")
@@ -123,7 +129,20 @@ def run(args) -> int | None:
         return _front(args, target, result.params, pareto, free, constraints)
     improved = {}
     name = args.minimize or args.maximize
-    if met and name:
+    if met and weights:
+        plain = result
+        result = improve(target, plain.params, weights=weights, free=free,
+                         constraints=constraints, model=args.model, tolerance=args.tolerance,
+                         n_starts=args.starts, rounds=args.rounds, inner_steps=args.inner_steps)
+        before = objective_values(plain.params, target, args.model)
+        improved = {"weights": weights,
+                    "objectives_of_plain_design": {n: before[n] for n in weights},
+                    "objectives": {n: result.objectives[n] for n in weights}}
+        for n in weights:
+            b, a = before[n], result.objectives[n]
+            print(f"{n}: {b:.4g} -> {a:.4g} ({100 * (a / b - 1):+.2f} %)")
+        print(f"curve within {100 * result.rms_error:.2f} % of the target's range")
+    elif met and name:
         plain = result
         result = improve(target, plain.params, **{"maximize" if args.maximize else "minimize":
                                                   name}, free=free, constraints=constraints,
@@ -190,6 +209,28 @@ def _curve(p, target, model: str, n: int = 25):
     else:  # a point that fails leaves a gap in the curve, not the figure
         ratio = np.asarray(steady_speed_ratio(p, rr, tt, throw=False))
     return rr, tt, ratio
+
+
+def _weights(args) -> dict[str, float]:
+    """``--weights NAME=W,...`` as ``{name: weight}``; alone, weights > 0, known names."""
+    from .. import OBJECTIVES
+
+    _common.require(args.minimize is None and args.maximize is None and args.pareto is None,
+                    "give --weights or one of --minimize, --maximize, --pareto")
+    out = {}
+    for item in args.weights.split(","):
+        name, _, value = item.partition("=")
+        name = name.strip()
+        _common.require(name in OBJECTIVES, f"--weights: unknown objective {name!r} (known: "
+                        f"{', '.join(OBJECTIVES)})")
+        try:
+            w = float(value) if value.strip() else 1.0
+        except ValueError:
+            w = float("nan")
+        _common.require(w > 0 and w != float("inf"),
+                        f"--weights: {item!r} needs a positive weight, like {name}=1")
+        out[name] = w
+    return out
 
 
 def _pareto_names(args) -> tuple[str, str]:

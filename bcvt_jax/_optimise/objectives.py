@@ -27,7 +27,7 @@ inner solve is one jitted ``lax`` loop.
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import equinox as eqx
 import jax
@@ -210,6 +210,7 @@ def improve(
     *,
     minimize: str | None = None,
     maximize: str | None = None,
+    weights: Mapping[str, float] | None = None,
     limits: dict[str, float] | None = None,
     free: Sequence[str] = DEFAULT_FREE,
     constraints: Constraints = Constraints(),
@@ -231,22 +232,32 @@ def improve(
 
     ``n_starts``: ``start`` and ``n_starts - 1`` normal perturbations of it (0.3 in
     the free set's coordinates, ``seed``), solved together (vmapped); the best
-    feasible one is returned. ``options``: the dynamic model's solver settings.
+    feasible one is returned. ``weights`` (instead of one objective): several at
+    once, ``{name: weight > 0}``; their weighted sum is lowered, each objective
+    relative to its value at ``start`` and a maximised one counting negatively (so
+    ``{"link_force_max": 1, "efficiency": 1}`` trades a 1 % lower force for a 1 %
+    lower efficiency). ``options``: the dynamic model's solver settings.
     Returns the design as :func:`~bcvt_jax.design` does, with its objectives'
     values; raises :class:`~bcvt_jax.FitError` when the result breaks the curve or
     a constraint.
     """
-    if (minimize is None) == (maximize is None):
-        raise FitError("give one objective: minimize=NAME or maximize=NAME")
-    name = minimize if maximize is None else maximize
-    if name in OBJECTIVES and (name in MAXIMISED) != (maximize is not None):
-        raise FitError(f"{name!r} is {'maximised' if name in MAXIMISED else 'minimised'}: "
-                       f"pass {'maximize' if name in MAXIMISED else 'minimize'}={name!r}")
+    if sum(x is not None for x in (minimize, maximize, weights)) != 1:
+        raise FitError("give one objective: minimize=NAME, maximize=NAME or weights={NAME: W}")
+    if weights is None:
+        name = minimize if maximize is None else maximize
+        if name in OBJECTIVES and (name in MAXIMISED) != (maximize is not None):
+            raise FitError(f"{name!r} is {'maximised' if name in MAXIMISED else 'minimised'}: "
+                           f"pass {'maximize' if name in MAXIMISED else 'minimize'}={name!r}")
+        weights = {name: 1.0}
+    bad = [n for n, w in weights.items() if not (np.isfinite(w) and w > 0)]
+    if bad or not weights:
+        raise FitError(f"objective weights must be positive numbers, got {dict(weights)}")
     if n_starts < 1:
         raise FitError("n_starts must be at least 1")
     limits = dict(limits or {})
-    solve = _Improver(target, start, name, tuple(limits), tuple(free), constraints, model,
-                      tolerance, rounds, inner_steps, options)
+    solve = _Improver(target, start, tuple((n, float(w)) for n, w in weights.items()),
+                      tuple(limits), tuple(free), constraints, model, tolerance, rounds,
+                      inner_steps, options)
     return solve(solve.fs.starts(start, n_starts, seed, spread=0.3), limits, progress)
 
 
@@ -262,8 +273,8 @@ def pareto_front(target: Target, start: Params, objectives: tuple[str, str], *,
     compiled solve (the first is the limited problem with no limit)."""
     a, b = objectives
     sense = lambda n: {"maximize" if n in MAXIMISED else "minimize": n}  # noqa: E731
-    solve = _Improver(target, start, a, (b,), tuple(free), constraints, model, tolerance,
-                      rounds, inner_steps, options)
+    solve = _Improver(target, start, ((a, 1.0),), (b,), tuple(free), constraints, model,
+                      tolerance, rounds, inner_steps, options)
     y0 = solve.fs.to_y(start)[None]
     end_a = solve(y0, {b: np.inf}, False)
     end_b = improve(target, start, **sense(b), free=free, constraints=constraints,
@@ -287,27 +298,32 @@ class _Improver:
     """The augmented-Lagrangian solve of one problem, compiled once and run from any
     starts with any limits (see :func:`improve`)."""
 
-    def __init__(self, target, start, objective, limited, free, constraints, model,
+    def __init__(self, target, start, terms, limited, free, constraints, model,
                  tolerance, rounds, inner_steps, options):
         import optax
 
-        for name in (objective, *limited):
+        names = (*(n for n, _ in terms), *limited)
+        for name in names:
             if name not in OBJECTIVES:
                 raise FitError(f"unknown objective {name!r} (known: {', '.join(OBJECTIVES)})")
             if model != "dynamic" and name not in PSEUDOSTATIC:
                 raise FitError(f"objective {name!r} comes from the settled cycle: it needs "
                                "the dynamic model")
-        self.target, self.start, self.objective, self.limited = target, start, objective, limited
+        self.target, self.start, self.terms, self.limited = target, start, terms, limited
+        self.names = names
         self.constraints, self.model, self.tolerance = constraints, model, tolerance
         self.rounds, self.inner_steps = rounds, inner_steps
         self.fs = fs = free_set(free, start, constraints.bounds())
         self.scale = scale = _target_scale(target)
         # +1 lowers, -1 raises; a limit holds where sign * (limit - value) >= 0
-        sign = jnp.asarray([-1.0 if n in MAXIMISED else 1.0 for n in (objective, *limited)])
+        sign = jnp.asarray([-1.0 if n in MAXIMISED else 1.0 for n in names])
+        m = len(terms)
+        weight = jnp.asarray([w for _, w in terms]) / sum(w for _, w in terms)
 
         def parts(y, caps, ref):
             """(objective, constraints g >= 0, achieved ratios, every objective's value);
-            the objective and the limits relative to ``ref``, their values at the start."""
+            the objective (the weighted sum of its terms) and the limits relative to
+            ``ref``, their values at the start."""
             p = fs.to_params(start, y)
             if model == "dynamic":
                 cycles = settled_cycles(p, target, options)
@@ -315,13 +331,14 @@ class _Improver:
             else:
                 cycles, achieved = None, model_speed_ratio(p, target, model)
             values = _values(p, target, cycles)
-            v = jnp.stack([values[n] for n in (objective, *limited)])
+            v = jnp.stack([values[n] for n in names])
             rms = jnp.sqrt(jnp.mean((achieved - target.speed_ratio) ** 2)) / scale
             # aim inside each limit, so that the result holds it, not just touches it
             g = [jnp.atleast_1d(0.95 - rms / tolerance)]
             g.append(jnp.stack(list(constraint_margins(p, target, constraints).values())) - 1e-3)
-            g.append(jnp.where(jnp.isinf(caps), 1.0, sign[1:] * (caps - v[1:]) / ref[1:]))
-            return sign[0] * v[0] / ref[0], jnp.concatenate(g), achieved, values
+            g.append(jnp.where(jnp.isinf(caps), 1.0, sign[m:] * (caps - v[m:]) / ref[m:]))
+            f = jnp.sum(weight * sign[:m] * v[:m] / ref[:m])
+            return f, jnp.concatenate(g), achieved, values
 
         def lagrangian(y, caps, ref, lam, rho):
             f, g = parts(y, caps, ref)[:2]
@@ -365,15 +382,23 @@ class _Improver:
         self.inner = jax.jit(jax.vmap(inner, in_axes=starts))
         self.evaluate = jax.jit(jax.vmap(evaluate, in_axes=(0, None, None)))
 
+    def describe(self) -> str:
+        """What is lowered or raised, for progress lines."""
+        if len(self.terms) == 1:
+            name = self.terms[0][0]
+            return f"{'maximize' if name in MAXIMISED else 'minimize'} {name}"
+        return "weighted " + " ".join(f"{'-' if n in MAXIMISED else '+'}{w:g} {n}"
+                                      for n, w in self.terms)
+
     def __call__(self, y, limits: dict, progress: bool, throw: bool = True) -> DesignResult:
         """Solve from the starts ``y`` (shape (n_starts, n_free)); the best feasible."""
         y = jnp.asarray(y, float)
         k = y.shape[0]
         caps = jnp.asarray([limits[n] for n in self.limited], float)
-        ones = jnp.ones(1 + len(self.limited))
+        ones = jnp.ones(len(self.names))
         (_, g, _, values), _ = self.evaluate(y[:1], caps, ones)
         # the start's values, as positive scales (a limit's scale: its limit, if given)
-        ref = np.abs([float(values[n][0]) for n in (self.objective, *self.limited)])
+        ref = np.abs([float(values[n][0]) for n in self.names])
         ref = jnp.asarray(np.where(ref > 0, ref, 1.0))
         lam = jnp.zeros((k, g.shape[1]))
         rho = np.full(k, 10.0)
@@ -387,9 +412,9 @@ class _Improver:
             violation = np.where(np.isfinite(violation), violation, np.inf)
             best = _best(f, violation)
             if progress:
-                what = "maximize" if self.objective in MAXIMISED else "minimize"
-                print(f"improve ({what} {self.objective}, {k} start{'s' * (k > 1)}): "
-                      f"round {r + 1}  objective {abs(f[best]):.4f} of the start's  "
+                score = abs if len(self.terms) == 1 else float  # a weighted sum may be < 0
+                print(f"improve ({self.describe()}, {k} start{'s' * (k > 1)}): "
+                      f"round {r + 1}  objective {score(f[best]):.4f} of the start's  "
                       f"worst violation {violation[best]:.2e}", flush=True)
             rho = np.where(violation > 0.25 * worst, 4.0 * rho, rho)
             worst = np.minimum(worst, violation)
