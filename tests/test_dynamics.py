@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import bcvt_jax as bcvt
 from bcvt_jax import Params, fourbar, rocker_angle, spring_torque
 from bcvt_jax._model.dynamics import (
     bearing_drag,
@@ -57,6 +58,23 @@ def test_tabulated_spring_is_odd_and_extends_linearly():
     np.testing.assert_allclose(np.asarray(spring_torque(p, -d, 0.0)), -got, rtol=1e-12)
     lin = Params()
     assert float(spring_torque(lin, 0.1, 2.0)) == pytest.approx(2.407 + 2 * 0.00175)
+
+
+def test_a_table_over_both_sides_is_used_as_given():
+    # softer bent away from the backstop: 1 N m at -0.1 rad, then 3 N m/rad past -0.2
+    p = Params(spring_deflection=[-0.2, -0.1, 0.0, 0.1, 0.3],
+               spring_torque=[-1.5, -1.0, 0.0, 2.0, 9.0])
+    d = np.array([-0.5, -0.15, -0.05, 0.05, 0.2, 0.5])
+    want = [-1.5 - 5.0 * 0.3, -1.25, -0.5, 1.0, 5.5, 9.0 + 35.0 * 0.2]
+    np.testing.assert_allclose(np.asarray(spring_torque(p, d, 0.0)), want, rtol=1e-12)
+    # a one-sided table is the same curve as its mirror image written out
+    one = Params(spring_deflection=[0.0, 0.1, 0.3], spring_torque=[0.0, 2.0, 9.0])
+    both = Params(spring_deflection=[-0.3, -0.1, 0.0, 0.1, 0.3],
+                  spring_torque=[-9.0, -2.0, 0.0, 2.0, 9.0])
+    np.testing.assert_allclose(np.asarray(spring_torque(both, d, 0.0)),
+                               np.asarray(spring_torque(one, d, 0.0)), rtol=1e-12)
+    with pytest.raises(bcvt.ParameterError, match="through 0 rad at 0 N m"):
+        bcvt.validate(Params(spring_deflection=[-0.2, 0.1], spring_torque=[-1.0, 1.0]))
 
 
 def test_crank_ripple_speed_is_the_derivative_of_its_angle():

@@ -125,19 +125,26 @@ def _match_reference(p, points, t_end, tol, ripple=0.0):
 CURVE = dict(spring_deflection=[0.0, 0.05, 0.1, 0.2],
              spring_torque=[0.0, 24.07 * 0.05, 24.07 * 0.1 + 3.0, 24.07 * 0.2 + 20.0])
 POINTS = ((300.0, 2.5), (450.0, 5.0), (550.0, 7.0))
+#: The beam as built is soft bent away from its backstop: the seed's rate on the
+#: driving side, half of it on the other (a table over both sides).
+TWO_SIDED = dict(spring_deflection=[-0.2, -0.1, 0.0, 0.1, 0.2],
+                 spring_torque=[-0.5 * 24.07 * 0.2, -0.5 * 24.07 * 0.1, 0.0, 24.07 * 0.1,
+                                24.07 * 0.2])
 #: The beam's backstop on the driving side: 150 N m/rad past 0.1 rad, which the
 #: seed's linear spring reaches at 2.4 N m.
 BACKSTOP = dict(backstop_stiffness=150.0, backstop_gap=0.1, backstop_width=0.005)
 
 
-@pytest.mark.parametrize("case", ["tabulated spring", "backstop", "crank ripple"])
+@pytest.mark.parametrize("case", ["tabulated spring", "two-sided spring", "backstop",
+                                  "crank ripple"])
 def test_spring_shapes_and_crank_ripple_match_the_reference(case):
     """Loaded points, the settled ratio and the 3 s transient. Measured: 0.024-0.033 %
     (tabulated spring), 0.020-0.023 % settled (backstop; the linear spring's ratios
     differ by 4-48 %), 0.025-0.070 % (ripple); LOADED as on the grid. The reference
     runs 6 s (the backstop, which settles more slowly, 10 s), settled there to 1e-6
     between its last two revolutions."""
-    p = Params(**{"tabulated spring": CURVE, "backstop": BACKSTOP}.get(case, {}))
+    p = Params(**{"tabulated spring": CURVE, "two-sided spring": TWO_SIDED,
+                  "backstop": BACKSTOP}.get(case, {}))
     ripple = 0.03 if case == "crank ripple" else 0.0
     t_end = 10.0 if case == "backstop" else 6.0
     _, settled = _match_reference(p, POINTS, t_end, LOADED, ripple=ripple)

@@ -88,8 +88,9 @@ class Params(eqx.Module):
             motor drive").
         motor_current_limit: the PWM controller's current limit [A] (0: none).
         spring_deflection, spring_torque: optional tabulated torque-deflection
-            curve of the spring [rad, N m] (both or neither); replaces the
-            linear ``k_spring`` where a model supports it.
+            curve of the spring [rad, N m] (both or neither; through (0, 0):
+            from there one side, mirrored, or from a negative deflection both
+            sides); replaces the linear ``k_spring`` where a model supports it.
         n_units: number of sprag units, at crank phase offsets ``360/n_units``
             degrees on one output shaft (static: it sets array shapes).
     """
@@ -284,8 +285,11 @@ def _validate_curve(p: Params) -> None:
         raise ParameterError(
             "parameters 'spring_deflection' and 'spring_torque' must be lists of equal length >= 2"
         )
-    if d[0] != 0 or t[0] != 0:
-        raise ParameterError("parameter 'spring_deflection' must start at 0 rad with 0 N m torque")
+    zero = np.flatnonzero(d == 0)
+    if d[0] > 0 or zero.size == 0 or t[zero[0]] != 0:
+        raise ParameterError("parameters 'spring_deflection' and 'spring_torque' must pass "
+                             "through 0 rad at 0 N m (starting there, or at a negative "
+                             "deflection for a curve over both sides)")
     if np.any(np.diff(d) <= 0):
         raise ParameterError("parameter 'spring_deflection' must be strictly increasing")
     if np.any(np.diff(t) <= 0):

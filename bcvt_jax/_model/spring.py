@@ -3,8 +3,11 @@ and bending stress.
 
 A tabulated curve (``spring_deflection`` [rad], ``spring_torque`` [N m] in
 :class:`~bcvt_jax.Params`) is interpolated linearly and extended beyond its
-last point along its last segment; without one the spring is linear,
-``k_spring``. Either is odd in deflection. The backstop adds a smooth
+end points along its end segments; without one the spring is linear,
+``k_spring``. A table that starts at 0 rad gives one side and is mirrored (odd
+in deflection, as the linear spring); one that starts at a negative deflection
+is the curve over both sides, as measured (a beam that is softer bent away from
+its backstop). The backstop adds a smooth
 one-sided contact on the driving side (docs/model.md section 1). Deflection is
 the rigid rocker angle minus the housing angle, positive when the spring
 drives the housing forward.
@@ -19,9 +22,11 @@ from .params import Params
 
 
 def _interp_extrapolate(x, xp, fp):
-    """Piecewise-linear interpolation, extended linearly past the last point."""
-    slope = (fp[-1] - fp[-2]) / (xp[-1] - xp[-2])
-    return jnp.where(x > xp[-1], fp[-1] + slope * (x - xp[-1]), jnp.interp(x, xp, fp))
+    """Piecewise-linear interpolation, extended linearly past both end points."""
+    hi = (fp[-1] - fp[-2]) / (xp[-1] - xp[-2])
+    lo = (fp[1] - fp[0]) / (xp[1] - xp[0])
+    return jnp.where(x > xp[-1], fp[-1] + hi * (x - xp[-1]),
+                     jnp.where(x < xp[0], fp[0] + lo * (x - xp[0]), jnp.interp(x, xp, fp)))
 
 
 def backstop_torque(p: Params, deflection):
@@ -36,14 +41,15 @@ def backstop_torque(p: Params, deflection):
 def _beam_torque(p: Params, deflection):
     if p.spring_deflection is None:
         return p.k_spring * deflection
-    mag = _interp_extrapolate(jnp.abs(deflection), p.spring_deflection, p.spring_torque)
-    return jnp.sign(deflection) * mag
+    d, t = p.spring_deflection, p.spring_torque
+    mirrored = jnp.sign(deflection) * _interp_extrapolate(jnp.abs(deflection), d, t)
+    return jnp.where(d[0] < 0, _interp_extrapolate(deflection, d, t), mirrored)
 
 
 def spring_torque(p: Params, deflection, rate=0.0):
     """Torque of the beam spring on the housing [N m] at ``deflection`` [rad]
     and deflection ``rate`` [rad/s]: linear ``k_spring`` or the tabulated curve
-    (odd in deflection), the backstop's contact, and viscous damping
+    (mirrored, or over both sides), the backstop's contact, and viscous damping
     ``c_spring * rate``."""
     return _beam_torque(p, deflection) + backstop_torque(p, deflection) + p.c_spring * rate
 

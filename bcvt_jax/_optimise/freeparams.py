@@ -37,14 +37,16 @@ def param_value(p: Params, name: str):
 
 
 def expand_free(names: Sequence[str], start: Params) -> tuple[str, ...]:
-    """``names`` with ``spring_curve`` replaced by the start's spring points 1.. n-1."""
+    """``names`` with ``spring_curve`` replaced by the start's spring points of positive
+    deflection (the side the pseudo-static model uses; the point at 0 stays (0, 0))."""
     out = []
     for n in (n.strip() for n in names if n.strip()):
         if n == "spring_curve":
             if start.spring_deflection is None:
                 raise ParameterError("free parameter 'spring_curve' needs a tabulated spring "
                                      "in the start (spring_deflection, spring_torque)")
-            out += [f"spring_torque[{i}]" for i in range(1, len(start.spring_torque))]
+            d = np.asarray(start.spring_deflection)
+            out += [f"spring_torque[{i}]" for i in np.flatnonzero(d > 0)]
         else:
             out.append(n)
     return tuple(out)

@@ -9,7 +9,8 @@ Model. The crank turns at ``w2`` (optionally with a once-per-turn speed ripple,
 ``th4k_i(t)`` (assembly with the clevis B above the x-axis). Each sprag housing
 ``(ths_i, ws_i)`` [rad, rad/s] hangs on its beam spring,
 ``T_spring_i = k_spring d_i + c_spring (w4k_i - ws_i)`` [N m] with the deflection
-``d_i = th4k_i - ths_i`` (or the tabulated curve, odd in ``d_i``, for ``k d_i``); the
+``d_i = th4k_i - ths_i`` (or the tabulated curve for ``k d_i``: mirrored, odd in ``d_i``,
+when it starts at 0, else over both sides); the
 output shaft is ``(tho, wo)``. The modes are
 
 * unit LOCKED: ``ws_i = wo``, same acceleration; its clutch torque
@@ -216,10 +217,14 @@ class _Model:
         self.c_f = float(params.get("load_fan", 0.0))
         self.k, self.c = f["k_spring"], f["c_spring"]
         curve = params.get("spring_deflection")
-        self.curve = None if curve is None else (
-            np.asarray(curve, float), np.asarray(params["spring_torque"], float))
-        if self.curve is not None and (self.curve[0][0] != 0.0 or self.curve[1][0] != 0.0):
-            raise ValueError("the reference's spring table must start at (0, 0)")
+        self.curve = None
+        if curve is not None:  # over both sides: a table from 0 is mirrored (odd)
+            xs, ts = np.asarray(curve, float), np.asarray(params["spring_torque"], float)
+            if not np.any((xs == 0.0) & (ts == 0.0)) or xs[0] > 0.0:
+                raise ValueError("the reference's spring table must pass through (0, 0)")
+            if xs[0] == 0.0:
+                xs, ts = np.concatenate([-xs[:0:-1], xs]), np.concatenate([-ts[:0:-1], ts])
+            self.curve = (xs, ts)
         # the backstop: K w log(1 + exp((d - gap) / w)) on the driving side
         self.bs_k = float(params.get("backstop_stiffness", 0.0))
         self.bs_gap = float(params.get("backstop_gap", 0.1))
@@ -326,8 +331,8 @@ class _Model:
         return th4, w4
 
     def elastic(self, d):
-        """Spring torque [N m] at deflection ``d`` [rad]: ``k d``, or the table (odd in
-        ``d``, linear between its points and past the last one), plus the backstop."""
+        """Spring torque [N m] at deflection ``d`` [rad]: ``k d``, or the table over both
+        sides (linear between its points and past its ends), plus the backstop."""
         return self._beam(d) + self._backstop(d)
 
     def _backstop(self, d):
@@ -338,11 +343,11 @@ class _Model:
     def _beam(self, d):
         if self.curve is None:
             return self.k * d
-        xs, ts = self.curve
-        a = np.abs(d)
-        slope = (ts[-1] - ts[-2]) / (xs[-1] - xs[-2])
-        mag = np.where(a > xs[-1], ts[-1] + slope * (a - xs[-1]), np.interp(a, xs, ts))
-        return np.sign(d) * mag
+        xs, ts = self.curve  # linear, carried on along the end segments
+        hi = (ts[-1] - ts[-2]) / (xs[-1] - xs[-2])
+        lo = (ts[1] - ts[0]) / (xs[1] - xs[0])
+        return np.where(d > xs[-1], ts[-1] + hi * (d - xs[-1]),
+                        np.where(d < xs[0], ts[0] + lo * (d - xs[0]), np.interp(d, xs, ts)))
 
     def elastic_energy(self, d) -> float:
         """Energy stored in the springs [J] at deflections ``d``: the beam's curve's
@@ -360,13 +365,13 @@ class _Model:
     def _beam_energy(self, d) -> float:
         if self.curve is None:
             return float(0.5 * self.k * np.sum(d**2))
-        xs, ts = self.curve
-        knots = np.concatenate([[0.0], np.cumsum(0.5 * (ts[1:] + ts[:-1]) * np.diff(xs))])
+        from scipy.integrate import quad
+
         total = 0.0
-        for a in np.abs(np.atleast_1d(d)):
-            j = min(int(np.searchsorted(xs, a, side="right")) - 1, len(xs) - 1)
-            t_a = float(self._beam(a))
-            total += knots[j] + 0.5 * (ts[j] + t_a) * (a - xs[j])
+        for a in np.atleast_1d(d):  # the curve's integral from 0, its kinks as break points
+            kinks = [x for x in self.curve[0] if min(a, 0.0) < x < max(a, 0.0)]
+            total += quad(lambda x: float(self._beam(np.asarray(x))), 0.0, a, epsabs=1e-14,
+                          epsrel=1e-12, points=kinks or None, limit=200)[0]
         return total
 
     def load(self, w: float) -> float:
@@ -652,7 +657,8 @@ def simulate_hard(params: dict, rpm: float, brake_torque: float, t_end: float,
         t_save: times [s] to report the state at; default: every solver step.
         ripple: relative crank-speed ripple once per turn, ``dth2/dt = w2 (1 +
             ripple cos(w2 t))``. A tabulated spring is taken from ``params``
-            (``spring_deflection``, ``spring_torque``: magnitude over deflection >= 0).
+            (``spring_deflection``, ``spring_torque``: through (0, 0), from 0 mirrored or from a
+            negative deflection over both sides).
         start: ``(ths, ws, wo)`` to start from instead of rest (housings at the
             clevis, still output); with a motor optionally ``(ths, ws, wo, w2)``.
         motor: ``{"duty": d}`` to drive the crank by the DC motor (module
