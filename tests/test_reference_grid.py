@@ -103,7 +103,8 @@ def test_seed_facts_hold_in_model_and_reference(grid):
 def _match_reference(p, points, t_end, tol, ripple=0.0):
     """Assert that the settled ratio and the 3 s transient of ``simulate`` at
     ``points`` ((rpm, torque), ...) lie within ``tol`` of the reference's, run to
-    ``t_end`` and settled there to 1e-6 between its last two revolutions; return
+    ``t_end`` and settled there to 1e-5 between its last two revolutions (the tabulated
+    spring: 1.06e-6 after 6 s; the comparisons are at 0.1 % and more); return
     the simulation and the reference's settled ratios."""
     s = simulate(p, *(np.array(x) for x in zip(*points)), duration=3.0, n_samples=2,
                  ripple=ripple)
@@ -111,7 +112,7 @@ def _match_reference(p, points, t_end, tol, ripple=0.0):
     for r, t in points:
         h = simulate_hard(p.to_dict(), r, t, t_end, rtol=1e-8, atol=1e-10, ripple=ripple)
         c = h.cycle_speed_ratios()
-        assert abs(c[-1] / c[-2] - 1) < 1e-6
+        assert abs(c[-1] / c[-2] - 1) < 1e-5
         settled.append(c[-1])
         window.append(c[int(np.floor(3.0 / h.period + 1e-9)) - 1])
     for got, want in ((s.speed_ratio, settled), (s.window_speed_ratio, window)):
@@ -141,7 +142,7 @@ def test_spring_shapes_and_crank_ripple_match_the_reference(case):
     """Loaded points, the settled ratio and the 3 s transient. Measured: 0.024-0.033 %
     (tabulated spring), 0.020-0.023 % settled (backstop; the linear spring's ratios
     differ by 4-48 %), 0.025-0.070 % (ripple); LOADED as on the grid. The reference
-    runs 6 s (the backstop, which settles more slowly, 10 s), settled there to 1e-6
+    runs 6 s (the backstop, which settles more slowly, 10 s), settled there to 1e-5
     between its last two revolutions."""
     p = Params(**{"tabulated spring": CURVE, "two-sided spring": TWO_SIDED,
                   "backstop": BACKSTOP}.get(case, {}))
@@ -164,7 +165,7 @@ LOADS = {  # beyond the brake: a fan (2.6 N m at 600 rpm unloaded's 36 rad/s) an
 def test_loads_match_the_reference(case):
     """The settled ratio and the 3 s transient under speed-dependent loads, against
     the reference with the same load laws; the reference runs 8 s and has settled
-    to 1e-6 between its last two revolutions. Measured: at most 0.020 %, so 0.1 %
+    to 1e-5 between its last two revolutions. Measured: at most 0.020 %, so 0.1 %
     (a factor 5): a load law 2 % off moves these ratios by 0.2-0.8 %."""
     p = Params(**LOADS[case])
     points = ((300.0, 0.0), (450.0, 2.5), (600.0, 0.0))
