@@ -70,6 +70,20 @@ def test_motor_orbit_against_reference(rig_point):
     assert float(s.electrical_power) == pytest.approx(motor_power + losses, rel=1e-9)
 
 
+def test_motor_at_high_speed_against_reference():
+    # 600 rpm / 2.5 N m: near the housing's resonance the ratio is four times the rig
+    # point's, and the crank torque swings harder; the reference started on the orbit
+    s = bcvt.simulate(P, 600.0, 2.5, duration=0.2, n_samples=2, motor=True)
+    y0 = np.asarray(s.cycle.ths)[0], np.asarray(s.cycle.ws)[0], float(s.cycle.wo[0])
+    w2 = float(s.cycle.crank_speed[0])
+    hard = simulate_hard(P.to_dict(), w2 * 30 / np.pi, 2.5, 2.0, t_save=[],
+                         start=(*y0, w2), motor={"duty": float(s.duty)})
+    avg = hard.revolution_averages(5)
+    # found: 599.99991 rpm; ratio 0.322300 against 0.322319 (6e-5)
+    assert avg.rpm == pytest.approx(600.0, rel=5e-5)
+    assert avg.speed_ratio == pytest.approx(float(s.speed_ratio), rel=1e-3)
+
+
 def test_infinite_crank_inertia_is_the_prescribed_drive():
     q = P.replace(crank_inertia=100.0)
     s = bcvt.simulate(q, 350.0, 2.5, duration=0.2, n_samples=2, motor=True)

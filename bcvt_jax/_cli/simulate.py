@@ -169,9 +169,14 @@ def run(args: argparse.Namespace) -> int | None:
         print(f"note: {int(doubled.sum())} point(s) settle on a period-2 orbit (period = 2): "
               "their speed ratio is the mean over two crank revolutions")
     hits = rows[:, COL["base_contact_fraction"]] > 0
-    if hits.any():
+    where = ", ".join(f"{r:g} rpm {t:g} N m" for r, t in rows[hits, :2])
+    if hits.any() and float(p.base_stiffness) > 0:
         print(f"note: {int(hits.sum())} point(s) hit the base (base_contact_fraction > 0): "
-              + ", ".join(f"{r:g} rpm {t:g} N m" for r, t in rows[hits, :2]))
+              + where)
+    elif hits.any():
+        print(f"note: {int(hits.sum())} point(s) swing past where the base's travel stops "
+              f"would be ({float(p.base_clearance):g} rad beyond the rigid rocker's swing; no "
+              "base is modelled, base_stiffness = 0): " + where)
     _resonance_note(p, rpm)
     if args.plot is not None:
         _plot(rows, plot_path(args), p, window=args.plot_window)
