@@ -62,6 +62,9 @@ class RESULTS(eqx.Enumeration):
     no_orbit = ("no periodic orbit found (Newton shooting did not converge): raise "
                 "warmup_cycles or newton_steps, or check the parameters")
     not_crank_rocker = "the linkage is not a Grashof crank-rocker, so it cannot be simulated"
+    motor_saturated = ("the motor cannot turn the crank this fast under this load: it would "
+                       "need a PWM duty above 1 (lower the speed or the load, or raise "
+                       "motor_voltage)")
     max_steps = "the optimiser used all its iterations: raise max_steps or give a better start"
     stalled = ("no step lowers the loss any further: the model's accuracy limits the "
                "optimum (tighten rtol/atol) or the problem is poorly scaled")

@@ -95,6 +95,13 @@ def _call(program, params, rpm, brake_torque, args, opts, what, throw=True, **st
     ``(value, result)``) over them in chunks of :data:`CHUNK`, and :func:`_finish`;
     returns ``(value, result)``."""
     drive_opts, o = split_options(opts)
+    if o.motor and "duty" in drive_opts and not _is_traced(params, drive_opts):
+        from ._model.motor import speed_for
+
+        if not np.all(np.asarray(speed_for(params, drive_opts["duty"], 0.0)) > 0):
+            raise ParameterError(f"at duty {float(np.min(drive_opts['duty'])):g} the motor "
+                                 "cannot overcome its own friction (motor_no_load_current): "
+                                 "raise the duty")
     run_ = functools.partial(program, params, o=o, **static)
     if _is_traced(params, rpm, brake_torque, args, drive_opts):
         value, result = run_(jnp.asarray(rpm, float), jnp.asarray(brake_torque, float),

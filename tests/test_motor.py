@@ -84,6 +84,16 @@ def test_motor_at_high_speed_against_reference():
     assert avg.speed_ratio == pytest.approx(float(s.speed_ratio), rel=1e-3)
 
 
+def test_a_motor_too_weak_for_the_point_is_a_failed_point():
+    # a motor with a fifth of the torque and a fifth of the speed: the rig point would
+    # need a duty above 1
+    weak = P.replace(motor_stall_torque=1.0, motor_no_load_speed=40.0)
+    s = bcvt.simulate(weak, 350.0, 2.5, duration=0.2, n_samples=2, motor=True, throw=False)
+    assert s.result == bcvt.RESULTS.motor_saturated and float(s.duty) > 1
+    with pytest.raises(bcvt.ParameterError, match="cannot overcome its own friction"):
+        bcvt.simulate(P, 300.0, 0.0, motor=True, duty=0.01)
+
+
 def test_infinite_crank_inertia_is_the_prescribed_drive():
     q = P.replace(crank_inertia=100.0)
     s = bcvt.simulate(q, 350.0, 2.5, duration=0.2, n_samples=2, motor=True)
@@ -134,6 +144,8 @@ def test_cli_motor_columns_and_errors(tmp_path):
     assert r.returncode == 2 and "not both" in r.stderr
     r = bcvt_cli("simulate", "--motor", "--duty", "1.5")
     assert r.returncode == 2 and "(0, 1]" in r.stderr
+    r = bcvt_cli("simulate", "--motor", "--duty", "0.01")
+    assert r.returncode == 2 and "own friction" in r.stderr
     out = tmp_path / "m.csv"
     r = bcvt_cli("simulate", "--motor", "--rpm", "350", "--torque", "2.5", "--out", str(out))
     assert r.returncode == 0, r.stderr

@@ -236,7 +236,11 @@ def _motor_options(args, p) -> dict:
         raise BcvtError("--trace needs --rpm (the point's crank speed)")
     from .._model.motor import speed_for
 
-    args.rpm = np.array([float(speed_for(p, args.duty, 0.0)) * 30.0 / np.pi])
+    w = float(speed_for(p, args.duty, 0.0))
+    if not w > 0:
+        raise BcvtError(f"at --duty {args.duty:g} the motor cannot overcome its own friction "
+                        "(motor_no_load_current): raise --duty")
+    args.rpm = np.array([w * 30.0 / np.pi])
     return {"motor": True, "duty": args.duty}
 
 

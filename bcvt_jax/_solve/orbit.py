@@ -321,6 +321,8 @@ def _search(p: Params, drive: Drive, o: Options, y_start, cycles):
     result = RESULTS.where(failed(warmup), RESULTS.solver_failed, RESULTS.successful)
     result = RESULTS.where(~failed(result) & (bad | ~(res <= o.accept_tol)), RESULTS.no_orbit,
                            result)
+    if isinstance(drive, Motor) and drive.hold == "speed":  # the duty found must be possible
+        result = RESULTS.where(~failed(result) & (x[-1] > 1.0), RESULTS.motor_saturated, result)
     orb = Orbit(x=x, residual=res, multiplier=mult, newton_steps=c["total"], revolutions=m,
                 result=result)
     return orb, jac, ys[-1]
