@@ -45,6 +45,7 @@ from ._solve.orbit import Orbit, orbit, orbit_start, settle
 from ._solve.solve import (
     Trace,
     check_points,
+    is_traced,
     make_trace,
     operating_point,
     period,
@@ -58,10 +59,6 @@ __all__ = ["Orbit", "Simulation", "Trace", "periodic_state", "run_trace", "simul
 
 
 # --- one wrapper for every public function -------------------------------------------
-
-
-def _is_traced(*xs) -> bool:
-    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(xs))
 
 
 def _point_text(rpm, brake_torque) -> str:
@@ -95,7 +92,7 @@ def _call(program, params, rpm, brake_torque, args, opts, what, throw=True, **st
     ``(value, result)``) over them in chunks of :data:`CHUNK`, and :func:`_finish`;
     returns ``(value, result)``."""
     drive_opts, o = split_options(opts)
-    if o.motor and "duty" in drive_opts and not _is_traced(params, drive_opts):
+    if o.motor and "duty" in drive_opts and not is_traced(params, drive_opts):
         from ._model.motor import speed_for
 
         if not np.all(np.asarray(speed_for(params, drive_opts["duty"], 0.0)) > 0):
@@ -103,7 +100,7 @@ def _call(program, params, rpm, brake_torque, args, opts, what, throw=True, **st
                                  "cannot overcome its own friction (motor_no_load_current): "
                                  "raise the duty")
     run_ = functools.partial(program, params, o=o, **static)
-    if _is_traced(params, rpm, brake_torque, args, drive_opts):
+    if is_traced(params, rpm, brake_torque, args, drive_opts):
         value, result = run_(jnp.asarray(rpm, float), jnp.asarray(brake_torque, float),
                              *args, drive_opts)
     else:
@@ -395,8 +392,9 @@ def motor_outputs(p: Params, drive: Motor, cyc: Trace, power_out):
 
 
 def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
-    if isinstance(drive, Motor):  # the run from rest needs the duty the orbit finds
-        orb = orbit(p, drive, o)
+    # the motor's run from rest needs the duty (or speed) its orbit finds
+    orb = orbit(p, drive, o) if steady or isinstance(drive, Motor) else None
+    if isinstance(drive, Motor):
         drive = orbit_start(p, drive, orb.x)[0]
     T = period(drive)
     ts = jnp.linspace(0.0, duration, n_samples)
@@ -409,8 +407,6 @@ def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
                window_speed_ratio=(yw[1, 2 * n] - yw[0, 2 * n]) / (2 * jnp.pi))
     if not steady:
         return out, result
-    if not isinstance(drive, Motor):
-        orb = orbit(p, drive, o)
     m = orb.revolutions  # the settled cycle: one revolution, or two past a period doubling
     tc = jnp.linspace(0.0, m * T, samples_per_cycle + 1)
     cyc, result_c = run(p, *orbit_start(p, drive, orb.x), tc, o)

@@ -3,7 +3,7 @@ settled motor-driven orbit against the event-driven reference (its own motor cod
 tests/reference/hard_switching.py), the infinite-inertia limit, idling, the energy
 balance at the crank and gradients through the motor against central differences."""
 
-import json
+import csv
 import subprocess
 import sys
 
@@ -37,6 +37,16 @@ def test_motor_law_is_the_full_voltage_line():
     assert float(motor_current(q, 0.5, w5)) == pytest.approx(5.0, rel=1e-6)
 
 
+def reference_on_orbit(s, brake_torque, t_end):
+    """The reference started on the package's motor orbit ``s`` at the duty it found:
+    its means over the last five crank revolutions."""
+    y0 = np.asarray(s.cycle.ths)[0], np.asarray(s.cycle.ws)[0], float(s.cycle.wo[0])
+    w2 = float(s.cycle.crank_speed[0])
+    hard = simulate_hard(P.to_dict(), w2 * 30 / np.pi, brake_torque, t_end, t_save=[],
+                         start=(*y0, w2), motor={"duty": float(s.duty)})
+    return hard.revolution_averages(5)
+
+
 @pytest.fixture(scope="module")
 def rig_point():
     """The seed rig with its motor at 350 rpm / 2.5 N m."""
@@ -50,11 +60,7 @@ def test_motor_orbit_against_reference(rig_point):
     # from that, so this pins the ripple's magnitude and its computation, not a prediction
     assert float(s.crank_speed_ripple) == pytest.approx(0.030, abs=0.002)
     # the reference, started on the package's orbit at the duty it found, stays there
-    y0 = np.asarray(s.cycle.ths)[0], np.asarray(s.cycle.ws)[0], float(s.cycle.wo[0])
-    w2 = float(s.cycle.crank_speed[0])
-    hard = simulate_hard(P.to_dict(), w2 * 30 / np.pi, 2.5, 1.2, t_save=[],
-                         start=(*y0, w2), motor={"duty": float(s.duty)})
-    avg = hard.revolution_averages(5)
+    avg = reference_on_orbit(s, 2.5, 1.2)
     # found: 349.998 rpm over five turns, the ratio 1.5e-4 and the mean current 1.7e-5 apart
     assert avg.rpm == pytest.approx(350.0, rel=5e-5)
     assert avg.speed_ratio == pytest.approx(float(s.speed_ratio), rel=1e-3)
@@ -63,7 +69,7 @@ def test_motor_orbit_against_reference(rig_point):
     # energy left over): the crank equation and the linkage's torque agree (found: 7.5e-8)
     motor_power = np.mean(np.asarray(s.cycle.motor_torque * s.cycle.crank_speed)[:-1])
     assert motor_power == pytest.approx(float(s.input_power), rel=1e-6)
-    k, r, t_f = (float(v) for v in motor_constants(P))
+    _, r, t_f = (float(v) for v in motor_constants(P))
     w = np.asarray(s.cycle.crank_speed)[:-1]
     i = np.asarray(motor_current(P, s.duty, w))
     losses = np.mean(i**2 * r) + t_f * np.mean(w)
@@ -74,11 +80,7 @@ def test_motor_at_high_speed_against_reference():
     # 600 rpm / 2.5 N m: near the housing's resonance the ratio is four times the rig
     # point's, and the crank torque swings harder; the reference started on the orbit
     s = bcvt.simulate(P, 600.0, 2.5, duration=0.2, n_samples=2, motor=True)
-    y0 = np.asarray(s.cycle.ths)[0], np.asarray(s.cycle.ws)[0], float(s.cycle.wo[0])
-    w2 = float(s.cycle.crank_speed[0])
-    hard = simulate_hard(P.to_dict(), w2 * 30 / np.pi, 2.5, 2.0, t_save=[],
-                         start=(*y0, w2), motor={"duty": float(s.duty)})
-    avg = hard.revolution_averages(5)
+    avg = reference_on_orbit(s, 2.5, 2.0)
     # found: 599.99991 rpm; ratio 0.322300 against 0.322319 (6e-5)
     assert avg.rpm == pytest.approx(600.0, rel=5e-5)
     assert avg.speed_ratio == pytest.approx(float(s.speed_ratio), rel=1e-3)
@@ -149,10 +151,7 @@ def test_cli_motor_columns_and_errors(tmp_path):
     out = tmp_path / "m.csv"
     r = bcvt_cli("simulate", "--motor", "--rpm", "350", "--torque", "2.5", "--out", str(out))
     assert r.returncode == 0, r.stderr
-    import csv
-
     row = next(csv.DictReader(out.open()))
     assert float(row["crank_rpm"]) == pytest.approx(350.0, rel=1e-6)
     assert 0 < float(row["duty"]) < 1 and row["solved"] == "1"
     assert float(row["overall_efficiency"]) < float(row["efficiency"])
-    json.dumps(row)

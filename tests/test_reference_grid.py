@@ -141,8 +141,8 @@ BACKSTOP = dict(backstop_stiffness=150.0, backstop_gap=0.1, backstop_width=0.005
 def test_spring_shapes_and_crank_ripple_match_the_reference(case):
     """Loaded points, the settled ratio and the 3 s transient. Measured: 0.024-0.033 %
     (tabulated spring), 0.018-0.066 % settled (two-sided spring; against the linear
-    spring's ratios +4.7 %, -0.33 %, -87 %), 0.020-0.023 % settled (backstop; the linear spring's ratios
-    differ by 4-48 %), 0.025-0.070 % (ripple); LOADED as on the grid. The reference
+    spring's ratios +4.7 %, -0.33 %, -87 %), 0.020-0.023 % settled (backstop; the linear
+    spring's ratios differ by 4-48 %), 0.025-0.070 % (ripple); LOADED as on the grid. The reference
     runs 6 s (the backstop, which settles more slowly, 10 s), settled there to 1e-5
     between its last two revolutions."""
     p = Params(**{"tabulated spring": CURVE, "two-sided spring": TWO_SIDED,

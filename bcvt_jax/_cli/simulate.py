@@ -230,8 +230,6 @@ def _motor_options(args, p) -> dict:
     if args.rpm is not None:
         raise BcvtError("give --rpm (the motor holds that mean speed) or --duty (it runs at "
                         "that duty), not both")
-    if not 0 < args.duty <= 1:
-        raise BcvtError(f"--duty must be in (0, 1], got {args.duty:g}")
     if args.trace:
         raise BcvtError("--trace needs --rpm (the point's crank speed)")
     from .._model.motor import speed_for

@@ -69,6 +69,11 @@ class Options(eqx.Module):
     motor: bool = eqx.field(static=True, default=False)
 
 
+def is_traced(*xs) -> bool:
+    """True where any leaf of ``xs`` is a JAX tracer (under a user's jit/grad/vmap)."""
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(xs))
+
+
 def split_options(opts: dict) -> tuple[dict, Options]:
     """Keyword options of the public functions: (drive options as float arrays,
     :class:`Options` from the rest). Unknown names raise :class:`ParameterError`."""
@@ -82,7 +87,7 @@ def split_options(opts: dict) -> tuple[dict, Options]:
                              "crank speed follows from its load")
     if "duty" in drive and not opts.get("motor"):
         raise ParameterError("duty is the motor's: give motor=True (bcvt: --motor)")
-    if "duty" in drive and not _is_traced(drive["duty"]):
+    if "duty" in drive and not is_traced(drive["duty"]):
         d = np.asarray(drive["duty"])
         if not np.all(np.isfinite(d) & (d > 0) & (d <= 1)):
             raise ParameterError(f"duty must be in (0, 1], got {d.flat[0]:g}")
@@ -112,10 +117,6 @@ def check_points(rpm, brake_torque) -> tuple[np.ndarray, np.ndarray]:
         raise ParameterError(f"brake torque must be >= 0 N m and finite, got "
                              f"{torque[bad].flat[0]:g}")
     return rpm, torque
-
-
-def _is_traced(x) -> bool:
-    return isinstance(x, jax.core.Tracer)
 
 
 def operating_point(params: Params, rpm, brake_torque, drive_opts=None, motor: bool = False):
