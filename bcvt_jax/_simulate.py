@@ -50,6 +50,7 @@ from ._solve.solve import (
     operating_point,
     period,
     run,
+    run_cycle,
     solve,
     split_options,
 )
@@ -264,8 +265,8 @@ class Simulation(eqx.Module):
         link_force_max: peak |F3| of each coupler [N].
         input_torque_mean, input_torque_max: crank torque, all throws [N m].
         input_power, output_power: mean power into the crank and into the brake
-            over the cycle [W] (the difference is lost in bearings, damping,
-            clutch slip).
+            over the cycle [W], integrated along the solve (the difference is lost
+            in bearings, damping, clutch slip).
         efficiency: output_power / input_power [-] (NaN where no power goes in).
         bearing_load_o2, bearing_load_o4, casing_force: peak radial loads on the
             crank bearing O2, the output-axis bearing O4 and their vector sum
@@ -369,13 +370,6 @@ def bearing_loads(p: Params, tr: Trace):
     return norm(load_o2), norm(load_o4), norm(load_o2 + load_o4)
 
 
-def cycle_powers(cyc: Trace):
-    """Mean power into the crank (all throws) and into the load over a sampled cycle
-    ``cyc`` (last sample = first + one period, dropped) [W]."""
-    return (jnp.mean(jnp.sum(cyc.input_torque[:-1], axis=-1) * cyc.crank_speed[:-1]),
-            jnp.mean(cyc.brake_torque[:-1] * cyc.wo[:-1]))
-
-
 def motor_outputs(p: Params, drive: Motor, cyc: Trace, power_out):
     """The motor's outputs over a sampled cycle ``cyc`` (last sample dropped): see
     :class:`Simulation`."""
@@ -409,11 +403,11 @@ def _point(p, drive, duration, *, o, n_samples, samples_per_cycle, steady):
         return out, result
     m = orb.revolutions  # the settled cycle: one revolution, or two past a period doubling
     tc = jnp.linspace(0.0, m * T, samples_per_cycle + 1)
-    cyc, result_c = run(p, *orbit_start(p, drive, orb.x), tc, o)
+    cyc, powers, result_c = run_cycle(p, *orbit_start(p, drive, orb.x), tc, o)
+    power_in, power_out = powers.input, powers.output
     eng = engagement(p, cyc)
     o2, o4, casing = bearing_loads(p, cyc)
     total_in = jnp.sum(cyc.input_torque[:-1], axis=-1)
-    power_in, power_out = cycle_powers(cyc)
     gap = jnp.min(base_gap(p, cyc.ths[:-1]), axis=-1)
     out.update(
         speed_ratio=cyc.tho[-1] / (2 * jnp.pi * m),

@@ -33,7 +33,7 @@ from bcvt_jax._solve.rodas import Rodas4
 
 units, linear, points = int(sys.argv[1]), sys.argv[2], int(sys.argv[3])
 if linear == "dense":
-    solve_mod.solver = lambda p: Rodas4()
+    solve_mod.solver = lambda *args: Rodas4()
 rpm, torque = (a.ravel() for a in np.meshgrid(np.arange(200.0, 601.0, 50.0),
                                                [0.0, 2.5, 5.0, 7.0], indexing="ij"))
 pick = np.linspace(0, rpm.size - 1, points).round().astype(int)

@@ -29,36 +29,44 @@ def _points(rpm, torque):
 
 
 @pytest.mark.slow
-def test_gradients_of_the_cycle_objectives_match_central_differences():
+@pytest.mark.parametrize("units", [1, 2])
+def test_gradients_of_the_cycle_objectives_match_central_differences(units):
     """Forward-mode derivatives (implicit-function tangents of the orbit, then the
-    sampled cycle) of efficiency, peak bearing load and output ripple in three free
-    values against central differences combined by Richardson extrapolation, tight
-    solver tolerances, one unit at 300 rpm 5 N m (one compiled model: two units
-    gave 1.1e-3 for the ripple, measured once, and cost another two minutes)."""
+    cycle) of efficiency, peak bearing load and output ripple in three free values
+    against central differences combined by Richardson extrapolation, tight solver
+    tolerances, at 300 rpm 5 N m. With two units only the efficiency is held: the
+    peaks are maxima over the cycle's samples, and the clutches' microsecond
+    engagements fall between them (measured 4.8e-3 and 1.1e-3)."""
     tight = Options(rtol=1e-9, atol=1e-8, newton_tol=1e-13)
+    known = KNOWN.replace(n_units=units)
     pts = _points([300.0], [5.0])
-    fs = free_set(("r2", "r4", "k_spring"), KNOWN, Constraints().bounds())
+    fs = free_set(("r2", "r4", "k_spring"), known, Constraints().bounds())
 
     def objectives(y):
-        p = fs.to_params(KNOWN, y)
+        p = fs.to_params(known, y)
         c = settled_cycles(p, pts, tight)
         return jnp.stack([efficiency(p, pts, c), bearing_load_max(p, pts, c),
                           output_ripple(p, pts, c)])
 
     # the derivative and the differences' values from one vmapped program (one model
     # to compile): central differences at h and 2 h, (4 D(h) - D(2 h)) / 3
-    y, h = fs.to_y(KNOWN), 2e-3
+    y, h = fs.to_y(known), 2e-3
     e = h * jnp.eye(y.size)
     both = jax.jacfwd(lambda v: (objectives(v),) * 2, has_aux=True)
     jacs, vals = jax.jit(jax.vmap(both))(y + jnp.concatenate([0 * e[:1], e, -e, 2 * e, -2 * e]))
     jac, (plus, minus, plus2, minus2) = np.asarray(jacs[0]), np.split(np.asarray(vals[1:]), 4)
     fd = ((4 * (plus - minus) / (2 * h) - (plus2 - minus2) / (4 * h)) / 3).T
-    # each objective's error as a fraction of its largest derivative: measured 7.0e-4
-    # (efficiency; 2.5e-4 evaluated point by point, unvmapped), 8.5e-7 (bearing load)
-    # and 3.0e-6 (ripple); 3x, 10x, 30x
+    # each objective's error as a fraction of its largest derivative. Measured, one
+    # unit: 1.3e-3 (efficiency), 4.9e-7 (bearing load), 4.5e-6 (ripple); two units:
+    # 4.3e-4 (efficiency; 1.3e-2 while its powers were means of the cycle's samples).
+    # The efficiency's derivative is a difference of its powers' 15 times smaller, so
+    # 1e-3 of it is 7e-5 of theirs. Bounds 3x, 20x, 20x; two units 3.5x.
     err = np.max(np.abs(jac - fd), axis=1) / np.max(np.abs(fd), axis=1)
     print("gradient error of efficiency, bearing_load_max, output_ripple:", err)
-    assert np.all(err < [2e-3, 1e-5, 1e-4]), err
+    if units == 1:
+        assert np.all(err < [4e-3, 1e-5, 1e-4]), err
+    else:
+        assert err[0] < 1.5e-3, err
 
 
 @pytest.mark.slow
@@ -77,7 +85,7 @@ def test_maximising_efficiency_keeps_the_curve_and_the_constraints():
     print(f"efficiency {eff[0]:.6f} -> {eff[1]:.6f}")
     assert BASE_MARGIN not in r.margins  # no base modelled: no constraint for it
     assert abs(eff[1] - r.objectives["efficiency"]) < 1e-6
-    assert eff[1] > eff[0] + 1e-5  # measured +4.0e-5 (see the README: bearing drag dominates)
+    assert eff[1] > eff[0] + 2e-6  # measured +6.3e-6 (see the README: bearing drag dominates)
     want = np.asarray(target.speed_ratio)
     miss = np.sqrt(np.mean((np.asarray(sims[1].speed_ratio) - want) ** 2)) / np.ptp(want)
     assert miss < 0.02

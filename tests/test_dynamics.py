@@ -17,6 +17,7 @@ from bcvt_jax._model.dynamics import (
     torques,
     unit_phases,
     vector_field,
+    vector_field_with_work,
 )
 
 
@@ -133,3 +134,30 @@ def test_rest_state_is_unloaded_and_still():
     tq = torques(p, d, 0.0, jnp.asarray(y0))
     # only the clevis speed loads the springs (through damping) at t = 0
     np.testing.assert_allclose(np.asarray(tq.spring), 0.00175 * np.asarray(clevis(p, d, 0.0)[1]))
+
+
+@pytest.mark.parametrize("units", [1, 3])
+def test_the_work_rates_close_the_energy_balance(units):
+    """The rates of the work integrals (crank, load, dissipated) against the stored
+    energy's rate, written here from the state: at any state, with any load,
+    ``P_crank - P_load - P_lost = d/dt (kinetic + spring energy)`` (linear spring, no
+    base), so a missing or mis-signed loss shows."""
+    p = Params(n_units=units, brake_torque=2.5, load_viscous=0.01, J_load=1e-3)
+    drive = make_drive(350.0)
+    rng = np.random.default_rng(units)
+    for _ in range(5):
+        y = rest_state(p, drive) + jnp.asarray(rng.normal(size=2 * units + 2))
+        y = y.at[2 * units + 1].set(rng.choice([-0.3, 0.0, 2.0]) + 0.1 * rng.normal())
+        t = float(rng.uniform(0.0, 0.2))
+        rates = np.asarray(vector_field_with_work(t, jnp.concatenate([y, jnp.zeros(3)]),
+                                                  (p, drive)))
+        n = y.size
+        dy, (p_crank, p_load, p_lost) = rates[:n], rates[n:]
+        np.testing.assert_allclose(dy, np.asarray(vector_field(t, y, (p, drive))), rtol=1e-14)
+        ths, ws, wo = np.asarray(y[:units]), np.asarray(y[units:2 * units]), float(y[-1])
+        th4k, w4k = (np.asarray(a) for a in clevis(p, drive, t))
+        stored = (float(p.J_sprag) * ws @ dy[units:2 * units]
+                  + float(p.J_out + p.J_load) * wo * dy[-1]
+                  + float(p.k_spring) * (th4k - ths) @ (w4k - ws))
+        assert p_crank - p_load - p_lost == pytest.approx(stored, rel=1e-10, abs=1e-10)
+        assert p_lost > 0

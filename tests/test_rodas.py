@@ -9,9 +9,15 @@ import numpy as np
 import pytest
 
 from bcvt_jax import Params
-from bcvt_jax._model.dynamics import make_drive, rest_state, vector_field
+from bcvt_jax._model.dynamics import (
+    WORK_INTEGRALS,
+    make_drive,
+    rest_state,
+    vector_field,
+    vector_field_with_work,
+)
 from bcvt_jax._solve import linear
-from bcvt_jax._solve.linear import Arrowhead, Dense, lu_factor, lu_solve
+from bcvt_jax._solve.linear import Arrowhead, Dense, WithIntegrals, lu_factor, lu_solve
 from bcvt_jax._solve.rodas import Rodas4
 
 # y' = A y + g(t): eigenvalues -1 and -1e4 (stiff), forced; exact solution known
@@ -141,3 +147,28 @@ def test_the_model_jacobian_is_an_arrowhead(units):
         got = arrow.solver(arrow.jacobian(f, y), 4e3)(r)
         want = Dense().solver(Dense().jacobian(f, y), 4e3)(r)
         np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("units", [1, 3])
+def test_the_work_integrals_solve_by_substitution(units):
+    """With the work integrals appended to the state (crank, load, dissipated), the model's
+    Jacobian has no entries in their columns (nothing depends on them), and the
+    step solve that substitutes them after the state's own equals numpy's solve of
+    the whole (s I - J) to rounding, at random states."""
+    p = Params(n_units=units, brake_torque=2.5)
+    drive = make_drive(350.0)
+    rng = np.random.default_rng(units)
+    f = lambda v: vector_field_with_work(0.37, v, (p, drive))  # noqa: E731
+    inner = Dense() if units == 1 else Arrowhead(units)
+    k = WORK_INTEGRALS
+    linear = WithIntegrals(inner, k)
+    for _ in range(3):
+        y = jnp.concatenate([rest_state(p, drive) + jnp.asarray(rng.normal(size=2 * units + 2)),
+                             jnp.asarray(rng.normal(size=k))])
+        jac = np.asarray(jax.jacfwd(f)(y))
+        assert np.all(jac[:, -k:] == 0.0)
+        assert np.all(np.abs(jac[-k:, :-k]).sum(axis=1) > 0)  # the powers depend on the state
+        r = rng.normal(size=y.size)
+        got = linear.solver(linear.jacobian(f, y), 4e3)(jnp.asarray(r))
+        want = np.linalg.solve(4e3 * np.eye(y.size) - jac, r)
+        np.testing.assert_allclose(np.asarray(got), want, rtol=1e-12, atol=0)

@@ -30,7 +30,7 @@ def test_block_elimination_takes_the_dense_solves_steps(units, monkeypatch):
 
     points = (jnp.array([250.0, 450.0]), jnp.array([0.0, 5.0]))
     block = np.asarray(jax.jit(jax.vmap(run))(*points))
-    monkeypatch.setattr(solve_mod, "solver", lambda p, drive=None: Rodas4())
+    monkeypatch.setattr(solve_mod, "solver", lambda *args: Rodas4())
     dense = np.asarray(jax.jit(jax.vmap(run))(*points))
     np.testing.assert_allclose(block, dense, rtol=2e-9, atol=1e-12)
 

@@ -231,11 +231,9 @@ def torques(p: Params, drive, t, y) -> Torques:
     )
 
 
-def vector_field(t, y, args):
-    """dy/dt of the state vector; ``args = (params, drive)`` (diffrax signature)."""
-    p, drive = args
+def _rates(p: Params, drive, t, y, tq: Torques):
+    """dy/dt from the state and its torques."""
     _, ws, _, wo = split_state(p, y)
-    tq = torques(p, drive, t, y)
     dws = (tq.spring - tq.clutch + tq.base) / p.J_sprag
     dwo = (jnp.sum(tq.clutch) - tq.brake - tq.bearing + tq.ground) / (p.J_out + p.J_load)
     out = [ws, dws, wo[None], dwo[None]]
@@ -243,6 +241,36 @@ def vector_field(t, y, args):
         w2 = crank_state(p, drive, t, y)[1]
         out += [w2[None], ((tq.motor - tq.crank) / crank_inertia(p))[None]]
     return jnp.concatenate(out)
+
+
+def vector_field(t, y, args):
+    """dy/dt of the state vector; ``args = (params, drive)`` (diffrax signature)."""
+    p, drive = args
+    return _rates(p, drive, t, y, torques(p, drive, t, y))
+
+
+#: Integrals :func:`vector_field_with_work` appends to the state.
+WORK_INTEGRALS = 3
+
+
+def vector_field_with_work(t, z, args):
+    """:func:`vector_field` of a state extended by three integrals, the last entries
+    of ``z``: the work [J] done on the crank (``crank * w2``, all throws), on the
+    load (``brake * wo``) and dissipated (spring damping ``c_spring (w4k - ws)^2``,
+    clutch slip ``clutch (ws - wo)``, bearing drag ``bearing * wo`` and the grounded
+    clutch ``-ground * wo``); their rates are those powers [W]. Over a periodic orbit
+    the crank's work is the load's plus the dissipated (what the springs, the base and
+    the inertias store returns)."""
+    p, drive = args
+    y = z[:-WORK_INTEGRALS]
+    _, ws, _, wo = split_state(p, y)
+    tq = torques(p, drive, t, y)
+    _, w4k, _ = linkage(p, drive, t, y)
+    w2 = crank_state(p, drive, t, y)[1]
+    lost = (p.c_spring * jnp.sum((w4k - ws) ** 2) + jnp.sum(tq.clutch * (ws - wo))
+            + (tq.bearing - tq.ground) * wo)
+    return jnp.concatenate([_rates(p, drive, t, y, tq), jnp.stack([tq.crank * w2, tq.brake * wo,
+                                                                   lost])])
 
 
 def rest_state(p: Params, drive):

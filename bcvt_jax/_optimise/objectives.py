@@ -42,9 +42,9 @@ from .._model.dynamics import base_gap, to_state
 from .._model.kinematics import fourbar
 from .._model.params import Params
 from .._model.pseudostatic import torque_demand
-from .._simulate import bearing_loads, cycle_powers
+from .._simulate import bearing_loads
 from .._solve.orbit import orbit_forward
-from .._solve.solve import Options, operating_point, period, run
+from .._solve.solve import Options, operating_point, period, run_cycle
 from .._sweep import device_mesh
 from .design import (
     DEFAULT_FREE,
@@ -90,6 +90,8 @@ class Cycles(eqx.Module):
         speed_ratio: output / crank rotation over the cycle [-].
         input_power, output_power: mean power into the crank and into the load
             [W] (as :class:`~bcvt_jax.Simulation`'s).
+        lost_power: mean power dissipated in spring damping, clutch slip and
+            bearing drag [W] (``input_power - output_power`` over the orbit).
         bearing_load: peak radial load on the crank bearing O2 or the output-axis
             bearing O4, whichever is larger, over the cycle [N].
         output_ripple: the output speed's swing over the cycle, (max - min) /
@@ -102,6 +104,7 @@ class Cycles(eqx.Module):
     speed_ratio: jnp.ndarray
     input_power: jnp.ndarray
     output_power: jnp.ndarray
+    lost_power: jnp.ndarray
     bearing_load: jnp.ndarray
     output_ripple: jnp.ndarray
     base_margin: jnp.ndarray
@@ -116,14 +119,13 @@ def settled_cycles(p: Params, target: Target, options: Options = Options()) -> C
         q, drive = operating_point(safe, rpm, torque)
         orb = orbit_forward(q, drive, options)
         tc = jnp.linspace(0.0, orb.revolutions * period(drive), CYCLE_SAMPLES + 1)
-        cyc, result = run(q, drive, to_state(q, drive, orb.x, 0.0), tc, options,
-                          forward_mode=True)
+        cyc, powers, result = run_cycle(q, drive, to_state(q, drive, orb.x, 0.0), tc, options,
+                                        forward_mode=True)
         wo = cyc.wo[:-1]
         o2, o4, _ = bearing_loads(q, cyc)
-        power_in, power_out = cycle_powers(cyc)
         out = Cycles(
             speed_ratio=cyc.tho[-1] / (2 * jnp.pi * orb.revolutions),
-            input_power=power_in, output_power=power_out,
+            input_power=powers.input, output_power=powers.output, lost_power=powers.lost,
             bearing_load=jnp.maximum(jnp.max(o2), jnp.max(o4)),
             output_ripple=(jnp.max(wo) - jnp.min(wo)) / jnp.mean(wo),
             base_margin=jnp.min(base_gap(q, cyc.ths[:-1])),
@@ -136,11 +138,15 @@ def settled_cycles(p: Params, target: Target, options: Options = Options()) -> C
 
 def efficiency(p: Params, target: Target, cycles: Cycles | None = None):
     """Efficiency [-] of a duty cycle spending equal time at every target point:
-    the settled cycles' output energy over their input energy, ``sum P_out / sum
-    P_in`` (the losses: bearing drag, spring damping, clutch slip). ``cycles``:
-    :func:`settled_cycles` of ``p``, when the caller has them."""
+    the settled cycles' output energy over their input energy, the latter as the
+    output's plus the dissipated (bearing drag, spring damping, clutch slip; equal
+    over an orbit), ``sum P_out / sum (P_out + P_lost)``. Its derivative is then
+    the losses', not a small difference of the two powers' (where the input power's
+    error would count some 30 times). ``cycles``: :func:`settled_cycles` of ``p``,
+    when the caller has them."""
     c = settled_cycles(p, target) if cycles is None else cycles
-    return jnp.sum(c.output_power) / jnp.sum(c.input_power)
+    out = jnp.sum(c.output_power)
+    return out / (out + jnp.sum(c.lost_power))
 
 
 def bearing_load_max(p: Params, target: Target, cycles: Cycles | None = None):
@@ -378,19 +384,28 @@ class _Improver:
 
         def inner(y, caps, ref, lam, rho):
             """L-BFGS for ``inner_steps`` steps, or until the gradient's norm is below
-            1e-6 (the objective is 1 at the start)."""
+            1e-6 (the objective is 1 at the start). A step that raised the Lagrangian
+            (a line search that ran out of trials on a nearly flat objective takes its
+            last trial, which can be far off) is undone and ends the loop."""
             fn = lambda v: lagrangian(v, caps, ref, lam, rho)  # noqa: E731
             value_and_grad = optax.value_and_grad_from_state(fn)
 
             def step(carry):
-                i, y, state, _ = carry
+                i, y, state, _, best, _ = carry
                 value, grad = value_and_grad(y, state=state)
+                worse = ~(value <= best[1])  # also where it is not finite
                 updates, state = opt.update(grad, state, y, value=value, grad=grad,
                                             value_fn=fn)
-                return i + 1, optax.apply_updates(y, updates), state, jnp.linalg.norm(grad)
+                best = jax.tree.map(lambda a, b: jnp.where(worse, a, b), best, (y, value))
+                return i + 1, optax.apply_updates(y, updates), state, jnp.linalg.norm(grad), \
+                    best, worse
 
-            going = lambda c: (c[0] < inner_steps) & (c[3] > 1e-6)  # noqa: E731
-            return jax.lax.while_loop(going, step, (0, y, opt.init(y), jnp.inf))[1]
+            going = lambda c: (c[0] < inner_steps) & (c[3] > 1e-6) & ~c[5]  # noqa: E731
+            init = (0, y, opt.init(y), jnp.inf, (y, jnp.asarray(jnp.inf)), jnp.asarray(False))
+            _, y, state, _, (y_best, v_best), _ = jax.lax.while_loop(going, step, init)
+            # the last step's value, from its line search
+            last = optax.tree_utils.tree_get(state, "value")
+            return jnp.where(last <= v_best, y, y_best)
 
         def evaluate(y, caps, ref):
             """``parts`` and d(achieved)/dy (forward mode, for the tolerances)."""

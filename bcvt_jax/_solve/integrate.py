@@ -37,6 +37,7 @@ import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import optimistix as optx
 
 from .rodas import Rodas4, dense_weights
 
@@ -51,16 +52,21 @@ class Config(eqx.Module):
     atol: float = eqx.field(static=True)
     max_steps: int = eqx.field(static=True)
     record: int = eqx.field(static=True)  # accepted steps stored for reverse mode
+    #: states after the first ``controlled`` (integrals of the state, such as work) are
+    #: left out of the step-size control, so the steps are those of the state alone
+    controlled: int | None = eqx.field(static=True, default=None)
 
 
 def _diffeqsolve(cfg: Config, args, y0, t1, ts, dt0, steps=False, adjoint=None):
     subs = [dfx.SubSaveAt(ts=t) for t in ts]
     if steps:
         subs.append(dfx.SubSaveAt(steps=True))
+    k = cfg.controlled
+    norm = optx.rms_norm if k is None else (lambda err: optx.rms_norm(err[:k]))
     sol = dfx.diffeqsolve(
         cfg.term, cfg.solver, 0.0, t1, dt0, y0, args,
         saveat=dfx.SaveAt(subs=tuple(subs)),
-        stepsize_controller=dfx.PIDController(rtol=cfg.rtol, atol=cfg.atol),
+        stepsize_controller=dfx.PIDController(rtol=cfg.rtol, atol=cfg.atol, norm=norm),
         max_steps=min(cfg.max_steps, cfg.record) if steps else cfg.max_steps,
         throw=False, adjoint=dfx.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
     )

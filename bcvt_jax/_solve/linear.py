@@ -115,6 +115,38 @@ class Arrowhead(eqx.Module):
         return solve
 
 
+class WithIntegrals(eqx.Module):
+    """The Jacobian of a state extended by ``count`` integrals of it (the last
+    entries, such as work): their rows depend on the state, no row depends on
+    them. ``W`` is then block lower triangular: the state's part is solved by
+    ``inner`` (at the state's own size), the integrals' by substitution."""
+
+    inner: Dense | Arrowhead
+    count: int = eqx.field(static=True, default=2)
+
+    def jacobian(self, fn, y):
+        """``(inner's Jacobian of the state's rows, the integrals' rows (count, n))``,
+        the latter from ``count`` reverse passes through the integrands alone."""
+        n = y.size - self.count
+        extend = lambda z: jnp.concatenate([z, y[n:]])  # noqa: E731
+        state = self.inner.jacobian(lambda z: fn(extend(z))[:n], y[:n])
+        _, pull = jax.vjp(lambda z: fn(extend(z))[n:], y[:n])
+        rows = jax.vmap(lambda w: pull(w)[0])(jnp.eye(self.count, dtype=y.dtype))
+        return state, rows
+
+    def solver(self, jac, shift):
+        """``b -> (shift I - jac)^-1 b``: the state's part, then the integrals'."""
+        state, rows = jac
+        solve = self.inner.solver(state, shift)
+        n = rows.shape[1]
+
+        def both(rhs):
+            x = solve(rhs[:n])
+            return jnp.concatenate([x, (rhs[n:] + rows @ x) / shift])
+
+        return both
+
+
 def lu_factor(a):
     """LU factorisation with partial pivoting of a small (n, n) matrix, unrolled
     into elementwise operations: row exchanges are selects, so a vmapped batch

@@ -31,7 +31,7 @@ import diffrax as dfx
 import jax
 import jax.numpy as jnp
 
-from .linear import Arrowhead, Dense
+from .linear import Arrowhead, Dense, WithIntegrals
 
 # Hairer-Wanner RODAS coefficients (rodas.f, ROCOE with METH = 1).
 _GAMMA = 0.25
@@ -101,7 +101,7 @@ class Rodas4(dfx.AbstractAdaptiveSolver):
 
     term_structure: ClassVar = dfx.AbstractTerm
     interpolation_cls: ClassVar = RodasInterpolation
-    linear: Dense | Arrowhead = Dense()
+    linear: Dense | Arrowhead | WithIntegrals = Dense()
 
     def order(self, terms):
         return 4

@@ -20,6 +20,7 @@ import numpy as np
 
 from .._errors import RESULTS, ParameterError
 from .._model.dynamics import (
+    WORK_INTEGRALS,
     Drive,
     Motor,
     crank_state,
@@ -28,14 +29,16 @@ from .._model.dynamics import (
     torques,
     unit_phases,
     vector_field,
+    vector_field_with_work,
 )
 from .._model.kinematics import fourbar
 from .._model.params import Params
 from .integrate import Config, integrate, integrate_forward
-from .linear import Arrowhead
+from .linear import Arrowhead, Dense, WithIntegrals
 from .rodas import Rodas4
 
 _TERM = dfx.ODETerm(vector_field)
+_WORK_TERM = dfx.ODETerm(vector_field_with_work)
 #: Options of the crank drive (see :class:`~bcvt_jax.Drive`; ``duty`` for the
 #: motor, :class:`~bcvt_jax._model.dynamics.Motor`), traced, not static.
 DRIVE_KEYS = ("ripple", "ripple_order", "phase", "duty")
@@ -138,25 +141,35 @@ def period(drive):
     return 2 * jnp.pi / drive.w2
 
 
-def solver(p: Params, drive=None) -> Rodas4:
+def solver(p: Params, drive=None, integrals: int = 0) -> Rodas4:
     """The step method for the model's state: Rodas4 with block elimination over
     the sprag units (:class:`~bcvt_jax._solve.linear.Arrowhead`) from two units on;
     for one unit the dense Jacobian and unrolled LU take no more passes and compile
     smaller programs for the fits' and designs' derivatives. (At two units the
     dense path took 82 s for the settled seed grid, warm, against 1.2 s: measured
     with ``benchmarks/bench_units.py``.) The motor's crank joins the output shaft
-    in the border."""
-    if p.n_units == 1:
-        return Rodas4()
-    return Rodas4(linear=Arrowhead(p.n_units, 4 if isinstance(drive, Motor) else 2))
+    in the border. ``integrals`` of the state appended to it (the work) are solved
+    by substitution after it (:class:`~bcvt_jax._solve.linear.WithIntegrals`)."""
+    linear = (Dense() if p.n_units == 1 else
+              Arrowhead(p.n_units, 4 if isinstance(drive, Motor) else 2))
+    return Rodas4(linear=WithIntegrals(linear, integrals) if integrals else linear)
 
 
-def solve(p: Params, drive: Drive, y0, t1, ts, o: Options, forward_mode: bool = False):
+def solve(p: Params, drive: Drive, y0, t1, ts, o: Options, forward_mode: bool = False,
+          work: bool = False):
     """Integrate from t = 0 (state ``y0``) to ``t1`` [s], saving at ``ts`` (an array,
     or a tuple of arrays for several save sets); returns ``(ys, result)``.
     Differentiable in reverse mode (discrete adjoint), or in forward mode with
-    ``forward_mode``."""
-    cfg = Config(_TERM, solver(p, drive), o.rtol, o.atol, o.max_steps, o.reverse_steps)
+    ``forward_mode``. With ``work``, each saved state carries three more numbers:
+    the work [J] done since t = 0 on the crank, on the load and dissipated
+    (:func:`~bcvt_jax._model.dynamics.vector_field_with_work`), integrated along the
+    solve on the state's own steps (left out of the step-size control: the steps are
+    those of the solve without them)."""
+    term, extra = (_WORK_TERM, WORK_INTEGRALS) if work else (_TERM, 0)
+    cfg = Config(term, solver(p, drive, extra), o.rtol, o.atol, o.max_steps, o.reverse_steps,
+                 controlled=y0.size if work else None)
+    if work:
+        y0 = jnp.concatenate([y0, jnp.zeros(extra, y0.dtype)])
     single = not isinstance(ts, tuple)
     run = integrate_forward if forward_mode else integrate
     ys, bad = run(cfg, (p, drive), y0, t1, (ts,) if single else ts, 1e-5 * period(drive))
@@ -227,3 +240,25 @@ def run(p: Params, drive: Drive, y0, ts, o: Options, forward_mode: bool = False)
     ts = jnp.asarray(ts, dtype=float)
     ys, result = solve(p, drive, y0, ts[-1], ts, o, forward_mode)
     return make_trace(p, drive, ts, ys), result
+
+
+class Powers(eqx.Module):
+    """Mean powers over a cycle [W]: into the crank (``input``), into the load
+    (``output``), and dissipated in damping, clutch slip and bearing drag (``lost``)."""
+
+    input: jax.Array
+    output: jax.Array
+    lost: jax.Array
+
+
+def run_cycle(p: Params, drive: Drive, y0, ts, o: Options, forward_mode: bool = False):
+    """``(Trace, Powers, result)`` of a run from state ``y0`` at t = 0 sampled at
+    ``ts`` (a cycle: ``ts[0] = 0``), with the mean powers over ``[0, ts[-1]]``
+    integrated along the solve, not from the samples (with several units the
+    clutches' microsecond engagements fall between samples, so sampled means are
+    not smooth in the parameters)."""
+    ts = jnp.asarray(ts, dtype=float)
+    ys, result = solve(p, drive, y0, ts[-1], ts, o, forward_mode, work=True)
+    mean = ys[-1, -WORK_INTEGRALS:] / ts[-1]
+    powers = Powers(input=mean[0], output=mean[1], lost=mean[2])
+    return make_trace(p, drive, ts, ys[:, :-WORK_INTEGRALS]), powers, result
