@@ -141,9 +141,9 @@ def efficiency(p: Params, target: Target, cycles: Cycles | None = None):
     the settled cycles' output energy over their input energy, the latter as the
     output's plus the dissipated (bearing drag, spring damping, clutch slip; equal
     over an orbit), ``sum P_out / sum (P_out + P_lost)``. Its derivative is then
-    the losses', not a small difference of the two powers' (where the input power's
-    error would count some 30 times). ``cycles``: :func:`settled_cycles` of ``p``,
-    when the caller has them."""
+    the losses', not a small difference of the two powers' derivatives, in which
+    their errors would count a thousandfold. ``cycles``: :func:`settled_cycles` of
+    ``p``, when the caller has them."""
     c = settled_cycles(p, target) if cycles is None else cycles
     out = jnp.sum(c.output_power)
     return out / (out + jnp.sum(c.lost_power))

@@ -122,7 +122,7 @@ class WithIntegrals(eqx.Module):
     ``inner`` (at the state's own size), the integrals' by substitution."""
 
     inner: Dense | Arrowhead
-    count: int = eqx.field(static=True, default=2)
+    count: int = eqx.field(static=True)
 
     def jacobian(self, fn, y):
         """``(inner's Jacobian of the state's rows, the integrals' rows (count, n))``,
