@@ -384,9 +384,11 @@ class _Improver:
 
         def inner(y, caps, ref, lam, rho):
             """L-BFGS for ``inner_steps`` steps, or until the gradient's norm is below
-            1e-6 (the objective is 1 at the start). A step that raised the Lagrangian
-            (a line search that ran out of trials on a nearly flat objective takes its
-            last trial, which can be far off) is undone and ends the loop."""
+            1e-6 (the objective is 1 at the start). A step that raised the Lagrangian,
+            or made it not finite, is undone and ends the loop (on the nearly flat
+            efficiency objective one went to a non-Grashof linkage, likely a line search
+            that ran out of trials); the step taken from there is kept if it came back
+            below the best."""
             fn = lambda v: lagrangian(v, caps, ref, lam, rho)  # noqa: E731
             value_and_grad = optax.value_and_grad_from_state(fn)
 
