@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .gated import scaled
 from .kinematics import rocker_extremes, rocker_motion
 from .motor import motor_torque
 from .params import Params
@@ -172,11 +173,17 @@ def base_torque(p: Params, ths):
     """Torque of the base's travel stops on each housing [N m] at housing angle
     ``ths`` [rad]: ``K w softplus((lo - ths) / w) - K w softplus((ths - hi) / w)``
     (``K = base_stiffness``, ``w = base_width``, stops :func:`base_stops`), ``K``
-    times the overlap well past a stop, smooth across it, zero with no base."""
+    times the overlap well past a stop, smooth across it, zero with no base (and then
+    not evaluated: :func:`~bcvt_jax._model.gated.scaled`)."""
+    return scaled(_base_overlap, p.base_stiffness, (ths, p))
+
+
+def _base_overlap(args):
+    """``w softplus((lo - ths) / w) - w softplus((ths - hi) / w)`` [rad] of ``(ths, p)``."""
+    ths, p = args
     lo, hi = base_stops(p)
     w = p.base_width
-    return p.base_stiffness * w * (jax.nn.softplus((lo - ths) / w)
-                                   - jax.nn.softplus((ths - hi) / w))
+    return w * (jax.nn.softplus((lo - ths) / w) - jax.nn.softplus((ths - hi) / w))
 
 
 class Torques(eqx.Module):

@@ -18,6 +18,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from .gated import scaled
 from .params import Params
 
 
@@ -33,9 +34,16 @@ def backstop_torque(p: Params, deflection):
     """Torque of the backstop's contact [N m] at ``deflection`` [rad]:
     ``backstop_stiffness * w * softplus((deflection - backstop_gap) / w)`` with
     ``w = backstop_width``, which is ``backstop_stiffness`` times the overlap
-    well past the gap and smooth across it (zero where there is no backstop)."""
-    w = p.backstop_width
-    return p.backstop_stiffness * w * jax.nn.softplus((deflection - p.backstop_gap) / w)
+    well past the gap and smooth across it (zero where there is no backstop, and
+    then not evaluated: :func:`~bcvt_jax._model.gated.scaled`)."""
+    return scaled(_backstop_overlap, p.backstop_stiffness,
+                  (deflection, p.backstop_gap, p.backstop_width))
+
+
+def _backstop_overlap(args):
+    """``w softplus((deflection - gap) / w)`` [rad] of ``(deflection, gap, w)``."""
+    deflection, gap, w = args
+    return w * jax.nn.softplus((deflection - gap) / w)
 
 
 def _beam_torque(p: Params, deflection):
