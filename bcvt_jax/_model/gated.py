@@ -42,12 +42,16 @@ def scaled(f, k, x):
     """``k * f(x)`` for a scalar ``k`` and a pytree ``x`` of arrays whose first leaf
     has ``f``'s shape; ``f`` (a function of ``x`` alone, closing over no traced
     values) is not evaluated where ``k == 0``."""
-    return jax.lax.cond(k != 0, _times(f), _nothing, k, x)
+    return _branch(f, k, x)
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _scaled_once(f, k, x):
     """:func:`scaled` whose own derivatives are the plain product's."""
+    return _branch(f, k, x)
+
+
+def _branch(f, k, x):
     return jax.lax.cond(k != 0, _times(f), _nothing, k, x)
 
 
