@@ -219,6 +219,11 @@ def split_state(p: Params, y):
 
 def torques(p: Params, drive, t, y) -> Torques:
     """All torques of the model at time ``t`` and state ``y``."""
+    return _torques_and_clevis_speed(p, drive, t, y)[0]
+
+
+def _torques_and_clevis_speed(p: Params, drive, t, y):
+    """``(torques, w4k)``: :func:`torques` and the clevis speeds [rad/s] it used."""
     ths, ws, _, wo = split_state(p, y)
     th4k, w4k, k24 = linkage(p, drive, t, y)
     spring = spring_torque(p, th4k - ths, w4k - ws)
@@ -235,7 +240,7 @@ def torques(p: Params, drive, t, y) -> Torques:
         base=base_torque(p, ths),
         crank=jnp.sum(k24 * spring, axis=-1),
         motor=motor,
-    )
+    ), w4k
 
 
 def _rates(p: Params, drive, t, y, tq: Torques):
@@ -271,8 +276,7 @@ def vector_field_with_work(t, z, args):
     p, drive = args
     y = z[:-WORK_INTEGRALS]
     _, ws, _, wo = split_state(p, y)
-    tq = torques(p, drive, t, y)
-    _, w4k, _ = linkage(p, drive, t, y)
+    tq, w4k = _torques_and_clevis_speed(p, drive, t, y)
     w2 = crank_state(p, drive, t, y)[1]
     lost = (p.c_spring * jnp.sum((w4k - ws) ** 2) + jnp.sum(tq.clutch * (ws - wo))
             + (tq.bearing - tq.ground) * wo)
