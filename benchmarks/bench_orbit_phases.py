@@ -1,9 +1,10 @@
 """Benchmark (not a test): where the settled seed grid's time goes at a number of
 sprag units. All 36 points (200-600 rpm x 0, 2.5, 5, 7 N m) in one vmapped batch:
 the run up from rest (12 revolutions, loose tolerances), the whole orbit search
-(run up included), one revolution map and one exact Jacobian of it at the orbit;
-first call (compile and run) and the warm median of three, and the exact
-Jacobians each point's search took.
+(run up included), one revolution map and one exact Jacobian of it at the orbit,
+and the same over the map the search used (``1 / n`` revolution with the units
+relabelled, for several units); first call (compile and run) and the warm median
+of three, and the exact Jacobians each point's search took.
 
 Run: ``PYTHONPATH=. python benchmarks/bench_orbit_phases.py UNITS`` (compare two
 unit counts in one session, beside the same load).
@@ -38,13 +39,13 @@ def main(units: int) -> None:
 
     def search(r, b):
         orb, _ = orbit_mod.find_orbit(*point(r, b), o)
-        return orb.x, orb.newton_steps
+        return orb.x, orb.newton_steps, orb.span
 
-    def one_map(r, b, x):
-        return orbit_mod.cycle_map(x, *point(r, b), o)[0]
+    def one_map(r, b, x, span):
+        return orbit_mod.cycle_map(x, *point(r, b), o, revolutions=span)[0]
 
-    def jacobian(r, b, x):
-        return orbit_mod._map_and_jacobian(x, *point(r, b), o)[1]
+    def jacobian(r, b, x, span):
+        return orbit_mod._map_and_jacobian(x, *point(r, b), o, span)[1]
 
     def timed(fn, *args):
         fn = jax.jit(jax.vmap(fn))
@@ -61,11 +62,13 @@ def main(units: int) -> None:
     print(f"{units} unit(s), 36 points: phase, first call s, warm s")
     _, first, warm = timed(runup, rpm, torque)
     print(f"  run up            {first:7.2f} {warm:7.3f}")
-    (x, steps), first, warm = timed(search, rpm, torque)
+    (x, steps, span), first, warm = timed(search, rpm, torque)
     print(f"  orbit search      {first:7.2f} {warm:7.3f}")
-    for name, fn in (("revolution map", one_map), ("exact Jacobian", jacobian)):
-        _, first, warm = timed(fn, rpm, torque, x)
-        print(f"  {name:17s} {first:7.2f} {warm:7.3f}")
+    for over, s in (("revolution", jnp.ones_like(span)), ("search's", span)):
+        for name, fn in ((f"{over} map", one_map), ("exact Jacobian", jacobian)):
+            _, first, warm = timed(fn, rpm, torque, x, s)
+            print(f"  {name:17s} {first:7.2f} {warm:7.3f}")
+    print("  the search's map spans (revolutions):", sorted(set(np.asarray(span).tolist())))
     print("  exact Jacobians per point:", np.asarray(steps).tolist())
 
 

@@ -85,3 +85,90 @@ def test_settled_grid_block_elimination_equals_dense(units):
     # the settled ratio, from the package's own adaptive run: within its tolerance
     advance = np.asarray(by_block)[:, 2 * units] / (2 * np.pi)  # the output's angle [rev]
     np.testing.assert_allclose(advance, ratio, rtol=1e-6)
+
+
+def test_a_turn_of_one_units_pitch_relabels_the_units():
+    """The symmetry the orbit search uses (``cycle_map`` over ``1 / n`` revolution,
+    the units relabelled): with three units, three maps over a third of a
+    revolution are one revolution's map, from states off the orbit, at 450 rpm
+    loaded and at 250 rpm unloaded (tight tolerances; measured 6e-11 and 2e-10
+    relative). Handing unit i's state to unit i - 1 instead, or not relabelling,
+    misses by more than 1."""
+    from bcvt_jax._solve.orbit import cycle_map
+
+    p = bcvt.Params(n_units=3)
+    fn = jax.jit(lambda z, r, b, revs: cycle_map(z, *solve_mod.operating_point(p, r, b), TIGHT,
+                                                 revolutions=revs)[0])
+    for rpm, torque, z in ((450.0, 5.0, [0.1, -0.05, 0.2, 3.0, -2.0, 1.0, 4.0]),
+                           (250.0, 0.0, [0.0, 0.02, -0.03, 0.5, 0.0, -0.5, 1.0])):
+        z = jnp.asarray(z)
+        thirds = z
+        for _ in range(3):
+            thirds = fn(thirds, rpm, torque, 1.0 / 3.0)
+        whole = fn(z, rpm, torque, 1.0)
+        rel = np.max(np.abs(np.asarray(thirds - whole)) / (1 + np.abs(np.asarray(whole))))
+        print(f"{rpm} rpm / {torque} N m: three thirds against one revolution {rel:.1e}")
+        assert rel < 1e-7
+
+
+def _settled(units, rpm, torque, motor=False):
+    """Jitted ``(orbit, speed ratio, d ratio / d k_spring)`` at one point, traced
+    afresh (not the package's cached programs)."""
+    from bcvt_jax._solve.orbit import settle
+
+    o = solve_mod.Options(motor=motor)
+
+    def ratio(k):
+        p, drive = solve_mod.operating_point(bcvt.Params(n_units=units, k_spring=k), rpm, torque,
+                                             motor=motor)
+        orb, _, r, _ = settle(p, drive, o)
+        return r, orb
+
+    if motor:
+        return jax.jit(lambda k: (*ratio(k)[::-1], jnp.nan))(25.0)
+    (r, orb), g = jax.jit(jax.value_and_grad(ratio, has_aux=True))(25.0)
+    return orb, r, g
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("motor", [False, True], ids=["prescribed", "motor"])
+def test_symmetric_orbit_is_the_revolution_maps(motor, monkeypatch):
+    """Three units, 450 rpm / 5 N m: the orbit found on the map over a third of a
+    revolution (the units relabelled) is the one found on the whole revolution's
+    map (the search as it was before the symmetry was used): the state, the
+    largest multiplier (from the third's matrix cubed), the speed ratio and, with
+    the prescribed drive, its derivative in k_spring by the implicit function
+    theorem on either map. Measured: state 2e-8 and 4e-8 relative (prescribed,
+    motor), multiplier 1e-7 and 5e-8, ratio 3e-10 and 2e-9, derivative 6e-6."""
+    from bcvt_jax._solve import orbit as orbit_mod
+
+    sym = _settled(3, 450.0, 5.0, motor)
+    monkeypatch.setattr(orbit_mod, "symmetric", lambda p, d: jnp.asarray(False))
+    whole = _settled(3, 450.0, 5.0, motor)
+    assert float(sym[0].span) == pytest.approx(1 / 3) and float(whole[0].span) == 1.0
+    x, x1 = np.asarray(sym[0].x), np.asarray(whole[0].x)
+    dx = np.max(np.abs(x - x1) / (1 + np.abs(x1)))
+    dm = abs(float(sym[0].multiplier) - float(whole[0].multiplier))
+    dr = abs(float(sym[1]) / float(whole[1]) - 1)
+    dg = abs(float(sym[2]) / float(whole[2]) - 1) if not motor else 0.0
+    print(f"state {dx:.1e}, multiplier {dm:.1e}, ratio {dr:.1e}, derivative {dg:.1e}")
+    assert dx < 1e-4 and dm < 1e-4 and dr < 1e-6 and dg < 1e-4
+
+
+@pytest.mark.slow
+def test_no_stable_symmetric_orbit_searches_the_whole_revolution(monkeypatch):
+    """Where the map over ``1 / n`` revolution gives no stable orbit, the search
+    starts again on the whole revolution's: here the symmetric orbit is made to
+    look unstable (its Floquet matrix doubled), and the search returns the orbit of
+    the revolution map, stable, with more exact Jacobians (three units)."""
+    from bcvt_jax._solve import orbit as orbit_mod
+
+    sym = _settled(3, 450.0, 5.0)
+    true = orbit_mod.period_matrix
+    monkeypatch.setattr(orbit_mod, "period_matrix", lambda p, d, z, jac, span: jnp.where(
+        span < 1, 2.0, 1.0) * true(p, d, z, jac, span))
+    after = _settled(3, 450.0, 5.0)
+    assert float(after[0].span) == 1.0 and int(after[0].revolutions) == 1
+    assert int(after[0].newton_steps) > int(sym[0].newton_steps)
+    assert float(after[0].multiplier) == pytest.approx(float(sym[0].multiplier), abs=1e-4)
+    assert float(after[1]) == pytest.approx(float(sym[1]), rel=1e-6)

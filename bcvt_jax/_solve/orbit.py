@@ -8,6 +8,14 @@ short run up from rest (Newton's method, with Broyden steps from three units
 on); the eigenvalues of the map's Jacobian at the orbit (Floquet multipliers)
 say whether it is stable (largest modulus below 1) (docs/model.md section 2).
 
+With ``n`` identical units at crank phases ``2 pi i / n`` and a uniform crank
+speed, the model is unchanged by a turn of ``1 / n`` revolution that hands each
+unit's state to the next. A period-1 orbit with that symmetry is then the fixed
+point of the map over ``1 / n`` revolution followed by the relabelling
+(:func:`cycle_map`), whose n-th power is the revolution map: the search runs on
+that map first, ``n`` times shorter, and on the whole revolution only where it
+finds no stable orbit (an orbit that breaks the symmetry).
+
 Anything computed from the orbit is differentiated by the implicit function
 theorem, never through Newton's iterations::
 
@@ -59,8 +67,11 @@ def orbit_start(p: Params, drive, z):
 
 
 def cycle_map(z, p: Params, drive, o: Options, forward_mode: bool = False, revolutions=1):
-    """``revolutions`` crank revolutions (1 or 2, may be traced) from t = 0:
-    ``(next orbit vector, output advance [rad], result)``.
+    """``revolutions`` crank revolutions from t = 0: ``(next orbit vector, output
+    advance [rad], result)``. ``revolutions`` (may be traced) is 1, 2 or, where
+    :func:`symmetric`, ``k / n`` (``n`` units): the state of unit ``i`` at the end
+    is then that of unit ``i + k`` in the next orbit vector (the units relabelled
+    to the crank's new position).
 
     The orbit vector is the reduced state (:func:`~bcvt_jax._model.dynamics.to_state`);
     with a :class:`Motor` it also holds the crank speed and, last, the unknown of
@@ -72,12 +83,32 @@ def cycle_map(z, p: Params, drive, o: Options, forward_mode: bool = False, revol
     t1 = revolutions * period(drive)
     ys, result = solve(p, drive, y0, t1, t1[None], o, forward_mode)
     y1 = ys[-1]
-    z1 = to_reduced(p, drive, y1, t1)
+    z1 = _relabel(p, to_reduced(p, drive, y1, t1), revolutions)
     if isinstance(drive, Motor):
         turns = 2 * jnp.pi * revolutions
         miss = (crank_state(p, drive, t1, y1)[0] - drive.phase - turns) / turns
         z1 = jnp.concatenate([z1, z[-1:] - (1.0 + jnp.abs(z[-1:])) * miss])
     return z1, y1[2 * p.n_units], result
+
+
+def symmetric(p: Params, drive):
+    """True where the model is unchanged by a turn of ``1 / n`` revolution with the
+    units relabelled (see the module's text): several units and a crank speed
+    without ripple (the units' parameters are shared by construction)."""
+    if p.n_units == 1:
+        return jnp.asarray(False)
+    return jnp.asarray(True) if isinstance(drive, Motor) else drive.ripple == 0
+
+
+def _relabel(p: Params, z, revolutions):
+    """The reduced state ``z`` with unit ``i``'s deflection and speed moved to unit
+    ``i + k``, ``k = n revolutions`` (mod n): 0 for whole revolutions."""
+    n = p.n_units
+    if n == 1:
+        return z
+    k = jnp.round(revolutions * n).astype(int)
+    idx = (jnp.arange(n) - k) % n
+    return jnp.concatenate([z[:n][idx], z[n : 2 * n][idx], z[2 * n :]])
 
 
 def floquet_matrix(p: Params, drive, z, jac, revolutions=1):
@@ -97,6 +128,16 @@ def floquet_matrix(p: Params, drive, z, jac, revolutions=1):
     turns = 2 * jnp.pi * revolutions
     dth2 = -jac[-1, :-1] * turns / (1.0 + jnp.abs(z[-1]))
     return jac[:-1, :-1] - jnp.outer(xdot, dth2) / y0[-1]
+
+
+def period_matrix(p: Params, drive, z, jac, span):
+    """The Floquet matrix over the orbit's whole period (1 or 2 revolutions) from
+    the Jacobian ``jac`` of its map over ``span`` revolutions: that map's
+    :func:`floquet_matrix`, raised to the n-th power where ``span`` is ``1 / n``."""
+    stab = floquet_matrix(p, drive, z, jac, span)
+    if p.n_units == 1:
+        return stab
+    return jnp.where(span < 1, jnp.linalg.matrix_power(stab, p.n_units), stab)
 
 
 def _runup_drive(p: Params, drive):
@@ -133,6 +174,9 @@ class Orbit(eqx.Module):
         revolutions: the orbit's period in crank revolutions: 1, or 2 where the
             period-1 orbit lost its stability by period doubling.
         result: :class:`~bcvt_jax.RESULTS` (``no_orbit`` or ``solver_failed`` on failure).
+        span: crank revolutions of the map ``x`` is the fixed point of (``residual``
+            is that map's): ``revolutions``, or ``1 / n`` for an orbit of ``n`` units
+            found with their symmetry (:func:`cycle_map`).
     """
 
     x: jnp.ndarray
@@ -141,6 +185,7 @@ class Orbit(eqx.Module):
     newton_steps: jnp.ndarray
     revolutions: jnp.ndarray
     result: RESULTS
+    span: jnp.ndarray
 
     @property
     def period(self):
@@ -156,16 +201,17 @@ def _map_and_jacobian(x, p, drive, o, revolutions=1):
 
 
 #: From this many sprag units on, Broyden's update carries the orbit search's
-#: Jacobian between exact ones: an exact Jacobian of the revolution map costs
-#: ``2 n + 1`` forward-mode passes through a revolution, a Broyden step one plain
-#: revolution. Below it Newton's method with exact Jacobians is as fast, and the
-#: fits' and designs' programs stay without the extra loop.
+#: Jacobian between exact ones: an exact Jacobian of the map costs ``2 n + 1``
+#: forward-mode passes through it, a Broyden step one plain map. Below it
+#: Newton's method with exact Jacobians is as fast, and the fits' and designs'
+#: programs stay without the extra loop.
 QUASI_NEWTON_UNITS = 3
 
 
 def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]:
     """Shooting from a run up of ``warmup_cycles`` revolutions; returns the orbit
-    and the Jacobian of the map over its period there (no gradients: see
+    and the Jacobian there of the map it is the fixed point of (over
+    :attr:`Orbit.span`; no gradients: see
     :func:`orbit`). Where it finds none (and nothing failed), it runs up twice as
     many revolutions more and searches once again: near a resonance the run up
     can end too far from the orbit for Newton's method (the seed unloaded at
@@ -185,7 +231,7 @@ def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]
 
     none = Orbit(x=jnp.zeros(n), residual=jnp.asarray(jnp.inf), multiplier=jnp.asarray(0.0),
                  newton_steps=jnp.asarray(0), revolutions=jnp.asarray(1),
-                 result=RESULTS.successful)
+                 result=RESULTS.successful, span=jnp.asarray(1.0))
     init = (none, jnp.zeros((n, n)), jnp.asarray(0), rest_state(p, _runup_drive(p, drive)))
     orb, jac, _, _ = jax.lax.while_loop(again, attempt, init)
     return orb, jac
@@ -193,11 +239,13 @@ def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]
 
 def _search(p: Params, drive: Drive, o: Options, y_start, cycles):
     """One orbit search from a run up of ``cycles`` revolutions from the full state
-    ``y_start``: ``(orbit, Jacobian of the map over its period, the run up's end)``.
+    ``y_start``: ``(orbit, Jacobian of the map it was found on, the run up's end)``.
 
-    Each outer iteration evaluates the map and its exact Jacobian and takes a
-    Newton step. From :data:`QUASI_NEWTON_UNITS` units on, Broyden steps follow
-    (one plain revolution each, the Jacobian updated from the step) until they
+    The map is that over ``1 / n`` revolution with the units relabelled where the
+    model is :func:`symmetric`, else the revolution's. Each outer iteration
+    evaluates the map and its exact Jacobian and takes a Newton step. From
+    :data:`QUASI_NEWTON_UNITS` units on, Broyden steps follow (one plain map
+    each, the Jacobian updated from the step) until they
     converge or stagnate; the next outer iteration then checks the point with the
     exact Jacobian (which the orbit's stability and derivatives need) and goes on
     from there if it is not yet the orbit. The run up only needs to get near the
@@ -207,12 +255,15 @@ def _search(p: Params, drive: Drive, o: Options, y_start, cycles):
     (of those with an exact Jacobian) is kept. ``newton_steps`` bounds the
     iterations of either kind.
 
+    Symmetry broken: where the search on the ``1 / n`` revolution map finds no
+    stable orbit, it starts again from the run up's end on the revolution's.
     Period doubling: where the period-1 orbit found has a real multiplier
-    beyond -1 (``det(I + map_x) < 0``), the search starts again from the run up's
-    end on the two-revolution map, with the period-1 orbit deflated (the Newton
-    step divided by ``1 - g.dx``, ``g`` the gradient of ``log(1/|x - x1|^2 + 1)``,
-    so that the search cannot return to it). Where that search finds nothing, the
-    period-1 orbit is returned.
+    beyond -1 (``det(I + P) < 0``, ``P`` the Floquet matrix over a revolution:
+    :func:`period_matrix`), the search starts again from the run up's end on the
+    two-revolution map, with the period-1 orbit deflated (the Newton step divided
+    by ``1 - g.dx``, ``g`` the gradient of ``log(1/|x - x1|^2 + 1)``, so that the
+    search cannot return to it). Where the search that follows finds nothing, the
+    first one's orbit is returned.
     """
     run = _runup_drive(p, drive)
     T = period(run)
@@ -239,7 +290,7 @@ def _search(p: Params, drive: Drive, o: Options, y_start, cycles):
         # deflation of the period-1 orbit on the two-revolution map
         z = (x - c["root"]) / scale
         zz = jnp.maximum(z @ z, 1e-300)
-        g = jnp.where(c["m"] == 2, -2 * z / (scale * zz * (1 + zz)), 0.0)
+        g = jnp.where(c["span"] > 1, -2 * z / (scale * zz * (1 + zz)), 0.0)
         den = 1.0 - g @ dx
         dx = dx / jnp.where(jnp.abs(den) < 0.05, jnp.where(den < 0, -0.05, 0.05), den)
         # damp steps much larger than the state's own size (far from the orbit)
@@ -262,7 +313,7 @@ def _search(p: Params, drive: Drive, o: Options, y_start, cycles):
         def body(c):
             x, fx, b, res, _, best, i, _ = c
             x1, dx, ok = step(x, fx, b, outer)
-            f1 = cycle_map(x1, p, drive, o, revolutions=outer["m"])[0]
+            f1 = cycle_map(x1, p, drive, o, revolutions=outer["span"])[0]
             ok = ok & jnp.all(jnp.isfinite(f1))
             b1 = b + jnp.outer(f1 - fx - b @ dx, dx) / jnp.maximum(dx @ dx, 1e-300)
             r1 = jnp.where(ok, residual(x1, f1), jnp.inf)
@@ -282,7 +333,7 @@ def _search(p: Params, drive: Drive, o: Options, y_start, cycles):
 
     def body(c):
         x = c["x"]
-        fx, jac = _map_and_jacobian(x, p, drive, o, c["m"])
+        fx, jac = _map_and_jacobian(x, p, drive, o, c["span"])
         res = residual(x, fx)
         best = jax.tree.map(lambda a, b: jnp.where(res < c["best"][1], a, b), (x, res, jac),
                             c["best"])
@@ -296,35 +347,47 @@ def _search(p: Params, drive: Drive, o: Options, y_start, cycles):
             near = c["near"]
         c = dict(c, x=jnp.where(ok, x1, x), res=res, best=best, i=c["i"] + 1,
                  total=c["total"] + 1, bad=c["bad"] | ~ok, stalled=stalled, near=near)
-        # a period-1 orbit with a real multiplier beyond -1: the two-revolution map
+        # the search on a period-1 map ended: a real multiplier beyond -1 of the
+        # orbit found goes on to the two-revolution map; on the 1 / n revolution
+        # map, no stable orbit found goes on to the whole revolution's
         x1, res1, jac1 = c["best"]
-        stab = floquet_matrix(p, drive, x1, jac1)
-        flip = ((c["m"] == 1) & ~searching(c) & ~c["bad"] & (res1 <= o.accept_tol)
-                & (jnp.linalg.det(jnp.eye(stab.shape[0]) + stab) < 0))
+        whole = period_matrix(p, drive, x1, jac1, c["span"])
+        ended = (c["span"] <= 1) & ~searching(c)
+        found = ended & ~c["bad"] & (res1 <= o.accept_tol)
+        flip = found & (jnp.linalg.det(jnp.eye(whole.shape[0]) + whole) < 0)
+        if p.n_units > 1:
+            stable = jnp.max(jnp.abs(jnp.linalg.eigvals(whole))) < 1.0
+            broken = ended & (c["span"] < 1) & ~flip & ~(found & stable)
+        else:
+            broken = jnp.asarray(False)
         again = dict(c, x=x0, res=jnp.asarray(jnp.inf), best=(x0, jnp.asarray(jnp.inf), 0 * jac1),
                      i=jnp.asarray(0), stalled=jnp.asarray(False), near=jnp.asarray(False),
-                     m=jnp.asarray(2), root=x1, first=c["best"])
-        return jax.tree.map(lambda a, b: jnp.where(flip, a, b), again, c)
+                     span=jnp.where(flip, 2.0, 1.0), root=x1, first=c["best"],
+                     first_span=c["span"], bad=failed(warmup))
+        return jax.tree.map(lambda a, b: jnp.where(flip | broken, a, b), again, c)
 
     none = (x0, jnp.asarray(jnp.inf), jnp.zeros((n, n)))
     false, zero = jnp.asarray(False), jnp.asarray(0)
+    span0 = jnp.where(symmetric(p, drive), 1.0 / p.n_units, 1.0)
     init = dict(x=x0, res=jnp.asarray(jnp.inf), best=none, i=zero, total=zero,
-                bad=failed(warmup), stalled=false, near=false, m=jnp.asarray(1), root=x0,
-                first=none)
+                bad=failed(warmup), stalled=false, near=false, span=span0, root=x0,
+                first=none, first_span=span0)
     c = jax.lax.while_loop(searching, body, init)
-    # where the two-revolution search found nothing, the period-1 orbit
-    lost = (c["m"] == 2) & (c["bad"] | ~(c["best"][1] <= o.accept_tol))
-    (x, res, jac), m = jax.tree.map(lambda a, b: jnp.where(lost, a, b), (c["first"], 1),
-                                    (c["best"], c["m"]))
+    # where the search that followed found nothing, the first search's orbit
+    lost = ((c["span"] != span0) & (c["bad"] | ~(c["best"][1] <= o.accept_tol))
+            & (c["first"][1] <= o.accept_tol))
+    (x, res, jac), span = jax.tree.map(lambda a, b: jnp.where(lost, a, b),
+                                       (c["first"], c["first_span"]), (c["best"], c["span"]))
+    m = jnp.where(span > 1, 2, 1)
     bad = c["bad"] & ~lost
-    mult = jnp.max(jnp.abs(jnp.linalg.eigvals(floquet_matrix(p, drive, x, jac, m))))
+    mult = jnp.max(jnp.abs(jnp.linalg.eigvals(period_matrix(p, drive, x, jac, span))))
     result = RESULTS.where(failed(warmup), RESULTS.solver_failed, RESULTS.successful)
     result = RESULTS.where(~failed(result) & (bad | ~(res <= o.accept_tol)), RESULTS.no_orbit,
                            result)
     if isinstance(drive, Motor) and drive.hold == "speed":  # the duty found must be possible
         result = RESULTS.where(~failed(result) & (x[-1] > 1.0), RESULTS.motor_saturated, result)
     orb = Orbit(x=x, residual=res, multiplier=mult, newton_steps=c["total"], revolutions=m,
-                result=result)
+                result=result, span=span)
     return orb, jac, ys[-1]
 
 
@@ -336,14 +399,14 @@ def orbit(p: Params, drive: Drive, o: Options) -> Orbit:
 
 def _orbit_fwd(p, drive, o):
     orb, jac = find_orbit(p, drive, o)
-    return orb, (p, drive, orb.x, jac, orb.revolutions)
+    return orb, (p, drive, orb.x, jac, orb.span)
 
 
 def _orbit_bwd(o, res, ct):
     # theta_bar = map_theta^T (I - map_x)^-T x_bar
-    p, drive, x, jac, m = res
+    p, drive, x, jac, span = res
     lam = jnp.linalg.solve((jnp.eye(x.size) - jac).T, ct.x)
-    _, vjp = jax.vjp(lambda pp, dd: cycle_map(x, pp, dd, o, revolutions=m)[0], p, drive)
+    _, vjp = jax.vjp(lambda pp, dd: cycle_map(x, pp, dd, o, revolutions=span)[0], p, drive)
     return vjp(lam)
 
 
@@ -357,7 +420,7 @@ def _orbit_state(p, drive, o: Options):
     status = jnp.stack([orb.residual, orb.multiplier, orb.newton_steps.astype(float),
                         failed(orb.result).astype(float),
                         (orb.result == RESULTS.no_orbit).astype(float),
-                        orb.revolutions.astype(float)])
+                        orb.revolutions.astype(float), orb.span])
     return orb.x, jac, status
 
 
@@ -367,8 +430,8 @@ def _orbit_state_jvp(o, primals, tangents):
     # the primal through the custom function itself, so that an outer forward-mode
     # transformation (a Jacobian of something already differentiated) sees this rule
     x, jac, status = _orbit_state(p, drive, o)
-    m = status[5].astype(int)
-    _, dmap = jax.jvp(lambda pp, dd: cycle_map(x, pp, dd, o, True, m)[0], (p, drive), tangents)
+    _, dmap = jax.jvp(lambda pp, dd: cycle_map(x, pp, dd, o, True, status[6])[0], (p, drive),
+                      tangents)
     dx = jnp.linalg.solve(jnp.eye(x.size) - jac, dmap)
     return (x, jac, status), (dx, jnp.zeros_like(jac), jnp.zeros_like(status))
 
@@ -380,15 +443,16 @@ def orbit_forward(p: Params, drive: Drive, o: Options) -> Orbit:
     result = RESULTS.where(status[4] > 0, RESULTS.no_orbit, result)
     return Orbit(x=x, residual=status[0], multiplier=status[1],
                  newton_steps=status[2].astype(int), revolutions=status[5].astype(int),
-                 result=result)
+                 result=result, span=status[6])
 
 
 def settle(p: Params, drive: Drive, o: Options, forward_mode: bool = False):
     """The settled cycle: ``(orbit, full state at its start, speed ratio [-], result)``.
 
     The speed ratio is the output's advance over the orbit's period divided by
-    the crank's; reverse-mode differentiable, or forward-mode with
-    ``forward_mode``."""
+    the crank's (over the whole period also for a symmetric orbit found over
+    ``1 / n`` of it: the shorter advance would carry the orbit's error ``n`` times
+    over); reverse-mode differentiable, or forward-mode with ``forward_mode``."""
     orb = orbit_forward(p, drive, o) if forward_mode else orbit(p, drive, o)
     _, advance, result = cycle_map(orb.x, p, drive, o, forward_mode, orb.revolutions)
     result = RESULTS.where(failed(orb.result), orb.result, result)
