@@ -11,6 +11,8 @@ process, the mean accepted steps per revolution on the orbit, and the largest
 difference of the ratios from the dense solve's.
 
 Run: ``PYTHONPATH=. python benchmarks/bench_units.py [--units 1,2,4,8] [--dense-units 1,4]``
+from the checkout to measure (the cases run ``python -c``, which puts the working
+directory first on ``sys.path``: to compare two checkouts, run each from its own).
 """
 
 from __future__ import annotations

@@ -238,14 +238,17 @@ def test_improve_from_several_starts_keeps_the_best_feasible():
     assert _curve_error(three.params) < 0.02
     assert cf.violated_constraints(three.params, 7.0, Constraints()) == []
     # the same three starts over four host devices (one row of padding, dropped): as
-    # good a design, not equal to the last bits: the batch's shape on a device changes
-    # XLA's vectorisation and the 320 L-BFGS steps with their line searches amplify it
-    # (measured: 18.07 N against 17.66 N; round 1's best objective 0.793 against 0.804)
+    # good a design, not the same one: the batch's shape on a device changes XLA's
+    # vectorisation, the 320 L-BFGS steps with their line searches amplify it, and
+    # many linkages meet the curve with about the same force (measured: 18.07 N against
+    # 17.66 N on one machine; on another, r3 0.261 against 0.221 m, k_spring 30.6 against
+    # 32.7 N m/rad)
     four = json.loads(run_python(SHARDED_IMPROVE, devices=4).splitlines()[-1])
     assert four["devices"] == 4 and four["ok"]
     assert four["force"] == pytest.approx(three.objectives["link_force_max"], rel=0.05)
-    np.testing.assert_allclose(four["dims"], [float(getattr(three.params, n))
-                                              for n in DEFAULT_FREE], rtol=0.05)
+    other = KNOWN.replace(**dict(zip(DEFAULT_FREE, four["dims"])))
+    assert _curve_error(other) < 0.02
+    assert cf.violated_constraints(other, 7.0, Constraints()) == []
     with pytest.raises(bcvt.FitError, match="'efficiency' is maximised: pass maximize"):
         bcvt.improve(target, KNOWN, minimize="efficiency", model="dynamic")
 
