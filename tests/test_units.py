@@ -78,7 +78,9 @@ def test_settled_grid_block_elimination_equals_dense(units):
     adaptive, by_block, by_dense, ratio, ok = jax.jit(jax.vmap(point))(rpm, torque)
     assert np.all(ok)
     scale = 1 + np.abs(np.asarray(by_dense))
-    np.testing.assert_allclose(by_dense, adaptive, rtol=0, atol=1e-12)  # the replay is the run
+    # the replay is the run, to rounding (measured 3e-13 relative on one CPU: XLA fuses
+    # the loop's arithmetic differently from the adaptive solver's)
+    np.testing.assert_allclose(by_dense, adaptive, rtol=1e-12, atol=1e-12)
     rel = np.max(np.abs(np.asarray(by_block) - by_dense) / scale)
     print(f"{units} units: block against dense, largest relative difference {rel:.1e}")
     assert rel < 1e-10
