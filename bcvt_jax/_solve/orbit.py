@@ -171,21 +171,24 @@ class Orbit(eqx.Module):
         multiplier: largest modulus of the Floquet multipliers [-] (of the map
             over ``revolutions``); < 1 is a stable (settled) orbit.
         newton_steps: iterations with an exact Jacobian used.
-        revolutions: the orbit's period in crank revolutions: 1, or 2 where the
-            period-1 orbit lost its stability by period doubling.
         result: :class:`~bcvt_jax.RESULTS` (``no_orbit`` or ``solver_failed`` on failure).
         span: crank revolutions of the map ``x`` is the fixed point of (``residual``
-            is that map's): ``revolutions``, or ``1 / n`` for an orbit of ``n`` units
-            found with their symmetry (:func:`cycle_map`).
+            is that map's): the period (:attr:`revolutions`), or ``1 / n`` for a
+            period-1 orbit of ``n`` units found with their symmetry (:func:`cycle_map`).
     """
 
     x: jnp.ndarray
     residual: jnp.ndarray
     multiplier: jnp.ndarray
     newton_steps: jnp.ndarray
-    revolutions: jnp.ndarray
     result: RESULTS
     span: jnp.ndarray
+
+    @property
+    def revolutions(self):
+        """The orbit's period in crank revolutions: 1, or 2 where the period-1 orbit
+        lost its stability by period doubling [-]."""
+        return jnp.where(self.span > 1, 2, 1)
 
     @property
     def period(self):
@@ -230,8 +233,8 @@ def find_orbit(p: Params, drive: Drive, o: Options) -> tuple[Orbit, jnp.ndarray]
         return new, jac, tries + 1, y1
 
     none = Orbit(x=jnp.zeros(n), residual=jnp.asarray(jnp.inf), multiplier=jnp.asarray(0.0),
-                 newton_steps=jnp.asarray(0), revolutions=jnp.asarray(1),
-                 result=RESULTS.successful, span=jnp.asarray(1.0))
+                 newton_steps=jnp.asarray(0), result=RESULTS.successful,
+                 span=jnp.asarray(1.0))
     init = (none, jnp.zeros((n, n)), jnp.asarray(0), rest_state(p, _runup_drive(p, drive)))
     orb, jac, _, _ = jax.lax.while_loop(again, attempt, init)
     return orb, jac
@@ -378,7 +381,6 @@ def _search(p: Params, drive: Drive, o: Options, y_start, cycles):
             & (c["first"][1] <= o.accept_tol))
     (x, res, jac), span = jax.tree.map(lambda a, b: jnp.where(lost, a, b),
                                        (c["first"], c["first_span"]), (c["best"], c["span"]))
-    m = jnp.where(span > 1, 2, 1)
     bad = c["bad"] & ~lost
     mult = jnp.max(jnp.abs(jnp.linalg.eigvals(period_matrix(p, drive, x, jac, span))))
     result = RESULTS.where(failed(warmup), RESULTS.solver_failed, RESULTS.successful)
@@ -386,8 +388,8 @@ def _search(p: Params, drive: Drive, o: Options, y_start, cycles):
                            result)
     if isinstance(drive, Motor) and drive.hold == "speed":  # the duty found must be possible
         result = RESULTS.where(~failed(result) & (x[-1] > 1.0), RESULTS.motor_saturated, result)
-    orb = Orbit(x=x, residual=res, multiplier=mult, newton_steps=c["total"], revolutions=m,
-                result=result, span=span)
+    orb = Orbit(x=x, residual=res, multiplier=mult, newton_steps=c["total"], result=result,
+                span=span)
     return orb, jac, ys[-1]
 
 
@@ -419,8 +421,7 @@ def _orbit_state(p, drive, o: Options):
     orb, jac = find_orbit(p, drive, o)
     status = jnp.stack([orb.residual, orb.multiplier, orb.newton_steps.astype(float),
                         failed(orb.result).astype(float),
-                        (orb.result == RESULTS.no_orbit).astype(float),
-                        orb.revolutions.astype(float), orb.span])
+                        (orb.result == RESULTS.no_orbit).astype(float), orb.span])
     return orb.x, jac, status
 
 
@@ -430,7 +431,7 @@ def _orbit_state_jvp(o, primals, tangents):
     # the primal through the custom function itself, so that an outer forward-mode
     # transformation (a Jacobian of something already differentiated) sees this rule
     x, jac, status = _orbit_state(p, drive, o)
-    _, dmap = jax.jvp(lambda pp, dd: cycle_map(x, pp, dd, o, True, status[6])[0], (p, drive),
+    _, dmap = jax.jvp(lambda pp, dd: cycle_map(x, pp, dd, o, True, status[5])[0], (p, drive),
                       tangents)
     dx = jnp.linalg.solve(jnp.eye(x.size) - jac, dmap)
     return (x, jac, status), (dx, jnp.zeros_like(jac), jnp.zeros_like(status))
@@ -442,8 +443,7 @@ def orbit_forward(p: Params, drive: Drive, o: Options) -> Orbit:
     result = RESULTS.where(status[3] > 0, RESULTS.solver_failed, RESULTS.successful)
     result = RESULTS.where(status[4] > 0, RESULTS.no_orbit, result)
     return Orbit(x=x, residual=status[0], multiplier=status[1],
-                 newton_steps=status[2].astype(int), revolutions=status[5].astype(int),
-                 result=result, span=status[6])
+                 newton_steps=status[2].astype(int), result=result, span=status[5])
 
 
 def settle(p: Params, drive: Drive, o: Options, forward_mode: bool = False):
