@@ -5,8 +5,10 @@ elimination over the units from three units on, the dense path below) against
 the dense LU (unrolled up to 6 states, LAPACK beyond) in the same run.
 
 Each case runs in a fresh process without the program cache, so its first
-call traces and compiles: reported are that first call less the warm time
-("compile"), the warm time (median of five calls), the peak memory of the
+call traces and compiles: reported are the time of that trace, lowering and XLA
+compile by JAX's own timers ("compile"; the first call less the warm time also
+holds the first run, slower than a warm one and longer with more units), the
+warm time (median of five calls), the peak memory of the
 process, the mean accepted steps per revolution on the orbit, and the largest
 difference of the ratios from the dense solve's.
 
@@ -41,7 +43,15 @@ rpm, torque = (a.ravel() for a in np.meshgrid(np.arange(200.0, 601.0, 50.0),
 pick = np.linspace(0, rpm.size - 1, points).round().astype(int)
 p = bcvt.Params(n_units=units)
 run = lambda: np.asarray(bcvt.steady_speed_ratio(p, rpm[pick], torque[pick], throw=False))
+events = {}
+jax.monitoring.register_event_duration_secs_listener(
+    lambda name, secs, **kw: events.setdefault(name, []).append(secs))
 t = time.perf_counter(); ratios = run(); first = time.perf_counter() - t
+# the first call's compile: its trace (nested traces lie inside the outermost, the
+# longest), lowering and XLA's compile, from JAX's own timers
+ev = lambda key: events.get("/jax/core/compile/" + key, [0.0])  # noqa: E731
+trace = max(ev("jaxpr_trace_duration")) + sum(ev("jaxpr_to_mlir_module_duration"))
+xla = sum(ev("backend_compile_duration"))
 warm = []
 for _ in range(5):
     t = time.perf_counter(); run(); warm.append(time.perf_counter() - t)
@@ -62,7 +72,7 @@ def steps(r, b):
     return sol.stats["num_accepted_steps"]
 
 n = jax.jit(jax.vmap(steps))(np.array([200.0, 350.0, 450.0, 600.0]), np.array([0.0, 2.5, 5.0, 7.0]))
-print(json.dumps(dict(first=first, warm=float(np.median(warm)),
+print(json.dumps(dict(first=first, warm=float(np.median(warm)), trace=trace, xla=xla,
                       ratios=[None if np.isnan(r) else float(r) for r in ratios],
                       peak_mb=peak, steps=float(np.mean(n)))))
 """
@@ -89,14 +99,14 @@ def main() -> None:
         for linear in ("package", *(("dense",) if dense else ())):
             r = case(u, linear, args.points)
             rows.append((u, linear, r))
-            print(f"{u} units, {linear:7s}: first call {r['first']:6.1f} s, warm "
-                  f"{r['warm']:6.2f} s, peak {r['peak_mb']:6.0f} MB, {r['steps']:.0f} steps a "
-                  "revolution", flush=True)
+            print(f"{u} units, {linear:7s}: first call {r['first']:6.1f} s (trace "
+                  f"{r['trace']:.1f} s, XLA {r['xla']:.1f} s), warm {r['warm']:6.2f} s, peak "
+                  f"{r['peak_mb']:6.0f} MB, {r['steps']:.0f} steps a revolution", flush=True)
     base = {lin: next(r for u, lv, r in rows if u == units[0] and lv == lin)
             for lin in {lv for _, lv, _ in rows}}
-    print(f"\n{'units':>5} {'solve':>6} {'compile s':>10} {'warm s':>8} {'x 1 unit':>9} "
-          f"{'compile x':>10} {'peak MB':>8} {'steps/rev':>9} {'max rel. diff vs dense':>23} "
-          f"{'no orbit':>8}")
+    print(f"\n{'units':>5} {'solve':>6} {'compile s':>10} {'first-warm':>10} {'warm s':>8} "
+          f"{'x 1 unit':>9} {'compile x':>10} {'peak MB':>8} {'steps/rev':>9} "
+          f"{'max rel. diff vs dense':>23} {'no orbit':>8}")
     for u, lin, r in rows:
         b = base[lin]
         dense = next((d for uu, lv, d in rows if uu == u and lv == "dense"), None)
@@ -105,8 +115,9 @@ def main() -> None:
                np.abs(nan(r["ratios"]) - nan(dense["ratios"])) / np.abs(nan(dense["ratios"])))
         diff = "-" if rel is None else f"{np.nanmax(rel):.1e}"
         failed = sum(x is None for x in r["ratios"])
-        comp, comp_b = r["first"] - r["warm"], b["first"] - b["warm"]
-        print(f"{u:5d} {lin:>6} {comp:10.1f} {r['warm']:8.2f} {r['warm'] / b['warm']:9.2f} "
+        comp, comp_b = r["trace"] + r["xla"], b["trace"] + b["xla"]
+        print(f"{u:5d} {lin:>6} {comp:10.1f} {r['first'] - r['warm']:10.1f} {r['warm']:8.2f} "
+              f"{r['warm'] / b['warm']:9.2f} "
               f"{comp / comp_b:10.2f} {r['peak_mb']:8.0f} {r['steps']:9.0f} {diff:>23} "
               f"{failed:8d}")
 

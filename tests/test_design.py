@@ -208,23 +208,24 @@ SHARDED_IMPROVE = """
 import json, sys
 sys.path.insert(0, "tests")
 import jax, bcvt_jax as bcvt
-from test_design import DEFAULT_FREE, KNOWN, _target
-r = bcvt.improve(_target(KNOWN), KNOWN, minimize="link_force_max", n_starts=3, seed=1,
-                 progress=False)
+from test_design import DEFAULT_FREE, _improve_three_starts
+r = _improve_three_starts()
 print(json.dumps({"devices": len(jax.devices()), "force": r.objectives["link_force_max"],
                   "ok": bool(r.result == bcvt.RESULTS.successful),
                   "dims": [float(getattr(r.params, n)) for n in DEFAULT_FREE]}))
 """
 
 
+def _improve_three_starts():
+    return bcvt.improve(_target(KNOWN), KNOWN, minimize="link_force_max", n_starts=3, seed=1,
+                        progress=False)
+
+
 def test_improve_from_several_starts_keeps_the_best_feasible():
     """Three starts solved together (vmapped): the design given and two perturbations
     of it; the one returned meets the curve and every constraint (re-evaluated here),
-    its link force that of the closed form, well below the start's. Split over four
-    devices, the same starts give as good a design."""
-    target = _target(KNOWN)
-    three = bcvt.improve(target, KNOWN, minimize="link_force_max", n_starts=3, seed=1,
-                         progress=False)
+    its link force that of the closed form, well below the start's."""
+    three = _improve_three_starts()
     # the best feasible of the three at the last round: measured 17.73 N (the given start
     # alone 17.65 N) against the known design's 44.0 N
     start_force = (7.0 + float(SEED.bearing_tau0)) / (float(KNOWN.r4) * min(np.sin(
@@ -237,20 +238,25 @@ def test_improve_from_several_starts_keeps_the_best_feasible():
         three.objectives["link_force_max"], rel=1e-9)
     assert _curve_error(three.params) < 0.02
     assert cf.violated_constraints(three.params, 7.0, Constraints()) == []
-    # the same three starts over four host devices (one row of padding, dropped): as
-    # good a design, not the same one: the batch's shape on a device changes XLA's
-    # vectorisation, the 320 L-BFGS steps with their line searches amplify it, and
-    # many linkages meet the curve with about the same force (measured: 18.07 N against
-    # 17.66 N on one machine; on another, r3 0.261 against 0.221 m, k_spring 30.6 against
-    # 32.7 N m/rad)
+    with pytest.raises(bcvt.FitError, match="'efficiency' is maximised: pass maximize"):
+        bcvt.improve(_target(KNOWN), KNOWN, minimize="efficiency", model="dynamic")
+
+
+@pytest.mark.slow
+def test_improve_split_over_four_devices_is_as_good():
+    """The same three starts over four host devices (one row of padding, dropped): as
+    good a design, not the same one: the batch's shape on a device changes XLA's
+    vectorisation, the 320 L-BFGS steps with their line searches amplify it, and
+    many linkages meet the curve with about the same force (measured: 18.07 N against
+    17.66 N on one machine; on another, r3 0.261 against 0.221 m, k_spring 30.6 against
+    32.7 N m/rad)."""
+    three = _improve_three_starts()
     four = json.loads(run_python(SHARDED_IMPROVE, devices=4).splitlines()[-1])
     assert four["devices"] == 4 and four["ok"]
     assert four["force"] == pytest.approx(three.objectives["link_force_max"], rel=0.05)
     other = KNOWN.replace(**dict(zip(DEFAULT_FREE, four["dims"])))
     assert _curve_error(other) < 0.02
     assert cf.violated_constraints(other, 7.0, Constraints()) == []
-    with pytest.raises(bcvt.FitError, match="'efficiency' is maximised: pass maximize"):
-        bcvt.improve(target, KNOWN, minimize="efficiency", model="dynamic")
 
 
 def test_cli_pareto_front_of_link_force_and_crank_torque(tmp_path, capsys):

@@ -8,6 +8,7 @@ import textwrap
 import warnings
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -106,10 +107,14 @@ def test_two_processes_filling_one_cache_both_succeed(tmp_path):
                           capture_output=True, text=True).stdout.strip() == "OK"
 
 
-def test_settled_ratio_is_the_same_with_and_without_the_cache(cache, monkeypatch):
-    p = bcvt.Params()
-    cached = bcvt.steady_speed_ratio(p, 450.0, 2.5)
+def test_a_run_is_the_same_with_and_without_the_cache(cache, monkeypatch):
+    """A run of the dynamic model from rest (the solver's loop and its custom
+    derivative in the kept program) gives the fresh trace's numbers to the last bit."""
+    p, ts = bcvt.Params(), jnp.linspace(0.0, 0.3, 4)
+    cached = bcvt.run_trace(p, 450.0, 2.5, ts)
     assert any(cache.iterdir())
     monkeypatch.setenv("BCVT_NO_CACHE", "1")
-    fresh = bcvt.steady_speed_ratio(p, 450.0, 2.5)
-    np.testing.assert_array_equal(np.asarray(cached), np.asarray(fresh))
+    fresh = bcvt.run_trace(p, 450.0, 2.5, ts)
+    assert np.all(np.isfinite(np.asarray(cached.wo))) and float(cached.tho[-1]) > 0
+    for a, b in zip(jax.tree.leaves(cached), jax.tree.leaves(fresh)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

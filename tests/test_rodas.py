@@ -38,10 +38,10 @@ def _vf(t, y, args):
 
 
 def _solve(n_steps, ts):
+    # the step as an array and one step limit: one compiled solve for every step count
     sol = dfx.diffeqsolve(
-        dfx.ODETerm(_vf), Rodas4(), 0.0, 2.0, 2.0 / n_steps, jnp.array([1.0, 1.0]),
-        saveat=dfx.SaveAt(ts=ts), stepsize_controller=dfx.ConstantStepSize(),
-        max_steps=n_steps + 1,
+        dfx.ODETerm(_vf), Rodas4(), 0.0, 2.0, jnp.asarray(2.0 / n_steps), jnp.array([1.0, 1.0]),
+        saveat=dfx.SaveAt(ts=ts), stepsize_controller=dfx.ConstantStepSize(), max_steps=100,
     )
     return sol.ys
 
@@ -134,18 +134,20 @@ def test_the_model_jacobian_is_an_arrowhead(units):
     drive = make_drive(350.0)
     rng = np.random.default_rng(units)
     f = lambda v: vector_field(0.37, v, (p, drive))  # noqa: E731
+    arrow = Arrowhead(units)
+    # compiled once for the five states (op by op, each took seconds)
+    jacobian = jax.jit(jax.jacfwd(f))
+    solves = jax.jit(lambda y, r: [m.solver(m.jacobian(f, y), 4e3)(r) for m in (arrow, Dense())])
     for _ in range(5):
         y = rest_state(p, drive) + jnp.asarray(rng.normal(size=2 * units + 2))
-        jac = np.asarray(jax.jacfwd(f)(y))
+        jac = np.asarray(jacobian(y))
         outside = jac.copy()
         for i in range(units):
             outside[np.ix_([i, units + i], [i, units + i])] = 0.0
         outside[2 * units:, :] = outside[:, 2 * units:] = 0.0
         assert np.all(outside == 0.0)
         r = jnp.asarray(rng.normal(size=jac.shape[0]))
-        arrow = Arrowhead(units)
-        got = arrow.solver(arrow.jacobian(f, y), 4e3)(r)
-        want = Dense().solver(Dense().jacobian(f, y), 4e3)(r)
+        got, want = solves(y, r)
         np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-12, atol=0)
 
 
@@ -162,13 +164,15 @@ def test_the_work_integrals_solve_by_substitution(units):
     inner = Dense() if units == 1 else Arrowhead(units)
     k = WORK_INTEGRALS
     linear = WithIntegrals(inner, k)
+    jacobian = jax.jit(jax.jacfwd(f))
+    solve = jax.jit(lambda y, r: linear.solver(linear.jacobian(f, y), 4e3)(r))
     for _ in range(3):
         y = jnp.concatenate([rest_state(p, drive) + jnp.asarray(rng.normal(size=2 * units + 2)),
                              jnp.asarray(rng.normal(size=k))])
-        jac = np.asarray(jax.jacfwd(f)(y))
+        jac = np.asarray(jacobian(y))
         assert np.all(jac[:, -k:] == 0.0)
         assert np.all(np.abs(jac[-k:, :-k]).sum(axis=1) > 0)  # the powers depend on the state
         r = rng.normal(size=y.size)
-        got = linear.solver(linear.jacobian(f, y), 4e3)(jnp.asarray(r))
+        got = solve(y, jnp.asarray(r))
         want = np.linalg.solve(4e3 * np.eye(y.size) - jac, r)
         np.testing.assert_allclose(np.asarray(got), want, rtol=1e-12, atol=0)

@@ -15,7 +15,7 @@ from bcvt_jax._solve.rodas import Rodas4
 TIGHT = solve_mod.Options(rtol=1e-10, atol=1e-10)
 
 
-@pytest.mark.parametrize("units", [2, 4])
+@pytest.mark.parametrize("units", [pytest.param(2, marks=pytest.mark.slow), 4])
 def test_block_elimination_takes_the_dense_solves_steps(units, monkeypatch):
     """Two revolutions from rest at tight tolerances, loaded and unloaded: the
     block solve changes the arithmetic, not the method, so the states agree with

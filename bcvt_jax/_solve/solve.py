@@ -42,6 +42,9 @@ _WORK_TERM = dfx.ODETerm(vector_field_with_work)
 #: Options of the crank drive (see :class:`~bcvt_jax.Drive`; ``duty`` for the
 #: motor, :class:`~bcvt_jax._model.dynamics.Motor`), traced, not static.
 DRIVE_KEYS = ("ripple", "ripple_order", "phase", "duty")
+#: The crank drive's options where not given: always present, so that giving one
+#: at its default (``ripple=0``) runs the same compiled program as leaving it out.
+DRIVE_DEFAULTS = {"ripple": 0.0, "ripple_order": 1.0, "phase": 0.0}
 
 
 class Options(eqx.Module):
@@ -78,8 +81,9 @@ def is_traced(*xs) -> bool:
 
 
 def split_options(opts: dict) -> tuple[dict, Options]:
-    """Keyword options of the public functions: (drive options as float arrays,
-    :class:`Options` from the rest). Unknown names raise :class:`ParameterError`."""
+    """Keyword options of the public functions: (drive options as float arrays, those
+    of :data:`DRIVE_DEFAULTS` always, ``duty`` where given; :class:`Options` from the
+    rest). Unknown names raise :class:`ParameterError`."""
     opts = dict(opts)
     drive = {k: jnp.asarray(opts.pop(k), dtype=float) for k in DRIVE_KEYS
              if opts.get(k) is not None}
@@ -94,6 +98,7 @@ def split_options(opts: dict) -> tuple[dict, Options]:
         d = np.asarray(drive["duty"])
         if not np.all(np.isfinite(d) & (d > 0) & (d <= 1)):
             raise ParameterError(f"duty must be in (0, 1], got {d.flat[0]:g}")
+    drive = {k: jnp.asarray(v, dtype=float) for k, v in DRIVE_DEFAULTS.items()} | drive
     known = {f.name for f in dataclasses.fields(Options)}
     unknown = [k for k in opts if k not in known]
     if unknown:
