@@ -112,7 +112,11 @@ def test_a_run_is_the_same_with_and_without_the_cache(cache, monkeypatch):
     derivative in the kept program) gives the fresh trace's numbers to the last bit."""
     p, ts = bcvt.Params(), jnp.linspace(0.0, 0.3, 4)
     cached = bcvt.run_trace(p, 450.0, 2.5, ts)
-    assert any(cache.iterdir())
+    (entry,) = cache.iterdir()
+    # the drive's options given at their defaults: the same program, not a second one
+    again = bcvt.run_trace(p, 450.0, 2.5, ts, ripple=0.0, phase=0.0)
+    assert list(cache.iterdir()) == [entry]
+    np.testing.assert_array_equal(np.asarray(again.tho), np.asarray(cached.tho))
     monkeypatch.setenv("BCVT_NO_CACHE", "1")
     fresh = bcvt.run_trace(p, 450.0, 2.5, ts)
     assert np.all(np.isfinite(np.asarray(cached.wo))) and float(cached.tho[-1]) > 0
