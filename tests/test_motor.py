@@ -18,6 +18,11 @@ import bcvt_jax as bcvt
 from bcvt_jax._model.motor import motor_constants, motor_current, motor_torque
 
 P = bcvt.Params()
+#: a motor with a fifth of the torque and a fifth of the speed: the rig point at
+#: 350 rpm / 2.5 N m would need a duty above 1
+WEAK = P.replace(motor_stall_torque=1.0, motor_no_load_speed=40.0)
+#: a crank too heavy for its speed to move over a revolution
+HEAVY = P.replace(crank_inertia=100.0)
 
 
 def test_motor_law_is_the_full_voltage_line():
@@ -89,35 +94,29 @@ def test_motor_at_high_speed_against_reference():
 
 
 def test_a_motor_too_weak_for_the_point_is_a_failed_point():
-    # a motor with a fifth of the torque and a fifth of the speed: the rig point would
-    # need a duty above 1
-    weak = P.replace(motor_stall_torque=1.0, motor_no_load_speed=40.0)
     with pytest.raises(bcvt.SolverError, match="350 rpm, brake 2.5 N m: the motor cannot "
                                                "turn the crank this fast"):
-        bcvt.steady_speed_ratio(weak, 350.0, 2.5, motor=True)
-    assert np.isnan(float(bcvt.steady_speed_ratio(weak, 350.0, 2.5, motor=True, throw=False)))
+        bcvt.steady_speed_ratio(WEAK, 350.0, 2.5, motor=True)
+    assert np.isnan(float(bcvt.steady_speed_ratio(WEAK, 350.0, 2.5, motor=True, throw=False)))
     with pytest.raises(bcvt.ParameterError, match="cannot overcome its own friction"):
         bcvt.simulate(P, 300.0, 0.0, motor=True, duty=0.01)
 
 
 def test_infinite_crank_inertia_is_the_prescribed_drive():
     # found: 7e-7 apart
-    q = P.replace(crank_inertia=100.0)
-    assert float(bcvt.steady_speed_ratio(q, 350.0, 2.5, motor=True)) == pytest.approx(
+    assert float(bcvt.steady_speed_ratio(HEAVY, 350.0, 2.5, motor=True)) == pytest.approx(
         float(bcvt.steady_speed_ratio(P, 350.0, 2.5)), rel=1e-5)
 
 
 @pytest.mark.slow
 def test_motor_simulation_at_infinite_inertia_and_too_weak():
-    q = P.replace(crank_inertia=100.0)
-    s = bcvt.simulate(q, 350.0, 2.5, duration=0.2, n_samples=2, motor=True)
+    s = bcvt.simulate(HEAVY, 350.0, 2.5, duration=0.2, n_samples=2, motor=True)
     fixed = bcvt.simulate(P, 350.0, 2.5, duration=0.2, n_samples=2)
     # found: 7e-7 apart, ripple 3e-6
     assert float(s.speed_ratio) == pytest.approx(float(fixed.speed_ratio), rel=1e-5)
     assert float(s.crank_speed_ripple) < 1e-5
     assert float(s.input_power) == pytest.approx(float(fixed.input_power), rel=1e-4)
-    weak = P.replace(motor_stall_torque=1.0, motor_no_load_speed=40.0)
-    s = bcvt.simulate(weak, 350.0, 2.5, duration=0.2, n_samples=2, motor=True, throw=False)
+    s = bcvt.simulate(WEAK, 350.0, 2.5, duration=0.2, n_samples=2, motor=True, throw=False)
     assert s.result == bcvt.RESULTS.motor_saturated and float(s.duty) > 1
 
 

@@ -132,9 +132,9 @@ def operating_point(params: Params, rpm, brake_torque, drive_opts=None, motor: b
     ``rpm`` [rev/min] with ``drive_opts`` (``ripple``, ``ripple_order``, ``phase``):
     a :class:`Drive`, or with ``motor`` a :class:`Motor` that holds that mean speed
     (or, given ``duty``, that duty)."""
-    d = drive_opts or {}
+    d = DRIVE_DEFAULTS | (drive_opts or {})
     p = params.replace(brake_torque=jnp.asarray(brake_torque, dtype=float))
-    drive = make_drive(rpm, d.get("ripple", 0.0), d.get("ripple_order", 1.0), d.get("phase", 0.0))
+    drive = make_drive(rpm, d["ripple"], d["ripple_order"], d["phase"])
     if motor:
         hold = "duty" if "duty" in d else "speed"
         drive = Motor(drive.w2, jnp.asarray(d.get("duty", 0.0), dtype=float), drive.phase, hold)
